@@ -1,0 +1,22 @@
+# One doctest main, compiled once; one test binary per pipeline stage, each the
+# test files under tests/<stage>/ (one file mirroring each header).
+find_package(doctest REQUIRED)
+include(doctest)
+
+add_library(lpuppet_doctest_main OBJECT doctest_main.cpp)
+target_link_libraries(lpuppet_doctest_main PUBLIC doctest::doctest lpuppet_warnings)
+
+set(LPUPPET_TEST_STAGES core model render io synth)
+foreach(stage IN LISTS LPUPPET_TEST_STAGES)
+  file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${stage}/*.cpp)
+  if(NOT sources)
+    continue()
+  endif()
+  add_executable(test_${stage} ${sources} $<TARGET_OBJECTS:lpuppet_doctest_main>)
+  target_link_libraries(test_${stage} PRIVATE lpuppet::lpuppet doctest::doctest lpuppet_warnings)
+  target_compile_definitions(test_${stage} PRIVATE
+    LPUPPET_SHARED_DATA="${PROJECT_SOURCE_DIR}/../shared/data"
+    LPUPPET_TEST_TMP="${CMAKE_CURRENT_BINARY_DIR}/tmp_${stage}")
+  add_test(NAME ${stage} COMMAND test_${stage} --no-intro=true)
+  set_tests_properties(${stage} PROPERTIES LABELS unit)
+endforeach()
