@@ -38,7 +38,6 @@ target_link_libraries(lpuppet INTERFACE Threads::Threads)
 # ---- install / export -------------------------------------------------------
 install(TARGETS lpuppet EXPORT lpuppetTargets)
 install(DIRECTORY include/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
-install(DIRECTORY single_include/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 install(EXPORT lpuppetTargets NAMESPACE lpuppet:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/lpuppet)
 configure_package_config_file(cmake/lpuppetConfig.cmake.in
   ${PROJECT_BINARY_DIR}/lpuppetConfig.cmake

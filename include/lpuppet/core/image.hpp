@@ -7,6 +7,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "scalar.hpp"
+
 namespace lpuppet {
 
 template <class P>
@@ -38,9 +40,6 @@ using ImageF = Image<float>;         ///< colours in [0, 1]
 using Mask = Image<std::uint8_t>;    ///< 0..255; opaque where >= 128 (SPEC §1)
 using LabelImage = Image<int>;       ///< per-pixel index, -1 for none
 
-/// Value of a scalar for branching (floor, comparisons). Dual numbers overload it.
-inline double value_of(double v) { return v; }
-inline double value_of(float v) { return static_cast<double>(v); }
 
 /// Bilinear sample of all channels of `img` at (x, y), clamped to the border.
 /// @param out  img.channels values of type S

@@ -14,6 +14,9 @@
 #include <limits>
 #include <numeric>
 #include <vector>
+#ifdef LPUPPET_BBW_DEBUG
+#include <cstdio>
+#endif
 
 namespace lpuppet {
 
@@ -124,7 +127,7 @@ struct BBWOptions {
 };
 
 namespace detail {
-
+inline double g_delta = 0;
 /// Active-set solve of min ½ xᵀKx − rᵀx subject to 0 ≤ x ≤ 1 (Jacobson et al.
 /// 2011 §3 solve the same QP with MOSEK; we follow libigl's active_set).
 /// K is symmetric positive definite. The equality-constrained subproblem keeps
@@ -144,8 +147,8 @@ inline bool bounded_qp(const Eigen::SparseMatrix<double>& K, const Eigen::Vector
   std::vector<signed char> state(static_cast<std::size_t>(n), 0);  // −1 at 0, +1 at 1, 0 free
   bool any = false;
   for (Eigen::Index k = 0; k < n; ++k) {
-    if (x(k) < -tol) state[k] = -1, any = true;
-    else if (x(k) > 1 + tol) state[k] = 1, any = true;
+    if (x(k) < -tol + g_delta) state[k] = -1, any = true;
+    else if (x(k) > 1 + tol - g_delta) state[k] = 1, any = true;
   }
   Eigen::SparseMatrix<double> A = K;  // same pattern, values rewritten each iteration
   Eigen::VectorXd b(n), g(n);
@@ -182,6 +185,9 @@ inline bool bounded_qp(const Eigen::SparseMatrix<double>& K, const Eigen::Vector
         s = 0, changed = true;  // wrong-sign multiplier: the bound holds x back, release it
       }
     }
+#ifdef LPUPPET_BBW_DEBUG
+    { int na=0,nu=0; for (auto c: state) { na += c<0; nu += c>0; } std::fprintf(stderr, "it %d changed %d lower %d upper %d\n", it, int(changed), na, nu); }
+#endif
     if (!changed) break;
   }
   x = x.cwiseMax(0.0).cwiseMin(1.0);

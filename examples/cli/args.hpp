@@ -1,0 +1,90 @@
+#pragma once
+// A small command-line parser for the lpuppet tool: `--name value` options,
+// `--flag` switches and positional arguments; unknown options are errors.
+#include <lpuppet/core/error.hpp>
+
+#include <cstdlib>
+#include <map>
+#include <set>
+#include <string>
+#include <vector>
+
+namespace lpuppet::cli {
+
+class Args {
+ public:
+  /// @param valued    options that take a value (without the leading --)
+  /// @param switches  options that take none
+  Args(int argc, char** argv, int first, std::set<std::string> valued, std::set<std::string> switches)
+      : valued_(std::move(valued)), switches_(std::move(switches)) {
+    for (int i = first; i < argc; ++i) {
+      const std::string a = argv[i];
+      if (a == "--help" || a == "-h") {
+        help_ = true;
+        continue;
+      }
+      if (a.size() > 2 && a.compare(0, 2, "--") == 0) {
+        std::string name = a.substr(2), value;
+        const auto eq = name.find('=');
+        const bool inline_value = eq != std::string::npos;
+        if (inline_value) {
+          value = name.substr(eq + 1);
+          name = name.substr(0, eq);
+        }
+        if (switches_.count(name) && !inline_value) {
+          flags_.insert(name);
+        } else if (valued_.count(name)) {
+          if (!inline_value) {
+            if (i + 1 >= argc) throw Error("--" + name, "needs a value");
+            value = argv[++i];
+          }
+          values_[name] = value;
+        } else {
+          throw Error(a, "unknown option (see --help)");
+        }
+      } else {
+        positional_.push_back(a);
+      }
+    }
+  }
+  bool help() const { return help_; }
+  bool flag(const std::string& n) const { return flags_.count(n) > 0; }
+  bool has(const std::string& n) const { return values_.count(n) > 0; }
+  std::string get(const std::string& n, const std::string& fallback = "") const {
+    auto it = values_.find(n);
+    return it == values_.end() ? fallback : it->second;
+  }
+  std::string required(const std::string& n) const {
+    if (!has(n)) throw Error("--" + n, "is required (see --help)");
+    return get(n);
+  }
+  long integer(const std::string& n, long fallback, long lo, long hi) const {
+    if (!has(n)) return fallback;
+    const std::string s = get(n);
+    char* end = nullptr;
+    const long v = std::strtol(s.c_str(), &end, 10);
+    if (s.empty() || *end != '\0' || v < lo || v > hi)
+      throw Error("--" + n, "expects a whole number from " + std::to_string(lo) + " to " + std::to_string(hi) +
+                                ", got '" + s + "'");
+    return v;
+  }
+  double number(const std::string& n, double fallback, double lo, double hi) const {
+    if (!has(n)) return fallback;
+    const std::string s = get(n);
+    char* end = nullptr;
+    const double v = std::strtod(s.c_str(), &end);
+    if (s.empty() || *end != '\0' || !(v >= lo && v <= hi))
+      throw Error("--" + n, "expects a number from " + std::to_string(lo) + " to " + std::to_string(hi) + ", got '" +
+                                s + "'");
+    return v;
+  }
+  const std::vector<std::string>& positional() const { return positional_; }
+
+ private:
+  std::set<std::string> valued_, switches_, flags_;
+  std::map<std::string, std::string> values_;
+  std::vector<std::string> positional_;
+  bool help_ = false;
+};
+
+}  // namespace lpuppet::cli

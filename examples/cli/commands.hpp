@@ -1,0 +1,8 @@
+#pragma once
+// The subcommands of the lpuppet tool, one file each.
+namespace lpuppet::cli {
+int run_render(int argc, char** argv);
+int run_generate(int argc, char** argv);
+int run_check(int argc, char** argv);
+int run_demo(int argc, char** argv);
+}  // namespace lpuppet::cli

@@ -1,0 +1,48 @@
+// lpuppet: the command-line tool. `lpuppet COMMAND --help` for each command.
+#include <lpuppet/core/error.hpp>
+
+#include <cstring>
+#include <exception>
+#include <iostream>
+#include <new>
+
+#include "commands.hpp"
+
+namespace {
+const char* kUsage =
+    "lpuppet: pose capture of hand-drawn cartoon characters with layered puppets\n"
+    "\n"
+    "usage: lpuppet COMMAND [options]    (lpuppet COMMAND --help for its options)\n"
+    "\n"
+    "commands:\n"
+    "  generate   make a cartoon character puppet, posed frames and their ground truth\n"
+    "  check      validate a puppet folder and draw its layers, meshes, handles, joints, weights\n"
+    "  render     render a puppet at the poses of a poses.json\n"
+    "  demo       generate a character, check it and render it at its poses, into one folder\n";
+}
+
+int main(int argc, char** argv) {
+  using namespace lpuppet::cli;
+  if (argc < 2 || !std::strcmp(argv[1], "--help") || !std::strcmp(argv[1], "-h") || !std::strcmp(argv[1], "help")) {
+    std::cout << kUsage;
+    return argc < 2 ? 2 : 0;
+  }
+  const std::string cmd = argv[1];
+  try {
+    if (cmd == "render") return run_render(argc, argv);
+    if (cmd == "generate") return run_generate(argc, argv);
+    if (cmd == "check") return run_check(argc, argv);
+    if (cmd == "demo") return run_demo(argc, argv);
+    std::cerr << "lpuppet: unknown command '" << cmd << "' (see lpuppet --help)\n";
+    return 2;
+  } catch (const lpuppet::Error& e) {
+    std::cerr << "lpuppet " << cmd << ": " << e.what() << "\n";
+    return 1;
+  } catch (const std::bad_alloc&) {
+    std::cerr << "lpuppet " << cmd << ": out of memory\n";
+    return 1;
+  } catch (const std::exception& e) {
+    std::cerr << "lpuppet " << cmd << ": " << e.what() << "\n";
+    return 1;
+  }
+}

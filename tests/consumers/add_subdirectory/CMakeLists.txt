@@ -1,0 +1,6 @@
+cmake_minimum_required(VERSION 3.16)
+project(lpuppet_consumer_add_subdirectory CXX)
+set(LPUPPET_SOURCE_DIR "${CMAKE_CURRENT_SOURCE_DIR}/../../.." CACHE PATH "lpuppet's source tree")
+add_subdirectory(${LPUPPET_SOURCE_DIR} lpuppet)
+add_executable(consumer ../consumer.cpp)
+target_link_libraries(consumer PRIVATE lpuppet::lpuppet)

@@ -1,0 +1,5 @@
+cmake_minimum_required(VERSION 3.16)
+project(lpuppet_consumer_find_package CXX)
+find_package(lpuppet REQUIRED)
+add_executable(consumer ../consumer.cpp)
+target_link_libraries(consumer PRIVATE lpuppet::lpuppet)
