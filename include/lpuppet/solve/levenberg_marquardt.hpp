@@ -146,9 +146,11 @@ class NormalEquations {
     if (dense_) {
       // Fixed chunks, each a dense slab of rows and a rank update; summed in order.
       const int nblocks = static_cast<int>(rbs.size());
-      const int chunks = std::max(1, std::min(64, nblocks));
-      std::vector<Eigen::MatrixXd> Ac(static_cast<std::size_t>(chunks));
-      std::vector<Eigen::VectorXd> gc(static_cast<std::size_t>(chunks));
+      const int chunks = problem_.evaluation_chunks();
+      std::vector<Eigen::MatrixXd>& Ac = chunk_A_;
+      std::vector<Eigen::VectorXd>& gc = chunk_g_;
+      Ac.resize(static_cast<std::size_t>(chunks));
+      gc.resize(static_cast<std::size_t>(chunks));
       parallel_for_chunks(chunks, threads, [&](int c) {
         const int begin = static_cast<int>(static_cast<long long>(nblocks) * c / chunks);
         const int end = static_cast<int>(static_cast<long long>(nblocks) * (c + 1) / chunks);
@@ -160,15 +162,12 @@ class NormalEquations {
         for (int i = begin; i < end; ++i) {
           const auto& rb = rbs[i];
           const int m = rb.cost->num_residuals();
-          int width = 0;
-          for (int b : rb.blocks) width += pb[b].size;
           const double* jb = J.data() + rb.jacobian_offset;
-          int off = 0;
           for (int b : rb.blocks) {
             if (!pb[b].constant)
               for (int k = 0; k < m; ++k)
-                for (int j = 0; j < pb[b].size; ++j) Jc(row + k, pb[b].offset + j) += jb[k * width + off + j];
-            off += pb[b].size;
+                for (int j = 0; j < pb[b].size; ++j) Jc(row + k, pb[b].offset + j) += jb[k * pb[b].size + j];
+            jb += static_cast<std::size_t>(m) * pb[b].size;
           }
           rc.segment(row, m) = r.segment(rb.residual_offset, m);
           row += m;
@@ -177,8 +176,9 @@ class NormalEquations {
         Ac[c].selfadjointView<Eigen::Lower>().rankUpdate(Jc.transpose());
         gc[c] = Jc.transpose() * rc;
       });
-      A_dense_.setZero(n_, n_);
-      for (int c = 0; c < chunks; ++c) {
+      A_dense_ = Ac[0];
+      g_ = gc[0];
+      for (int c = 1; c < chunks; ++c) {
         A_dense_ += Ac[c];
         g_ += gc[c];
       }
@@ -189,20 +189,19 @@ class NormalEquations {
     for (std::size_t i = 0; i < rbs.size(); ++i) {
       const auto& rb = rbs[i];
       const int m = rb.cost->num_residuals();
-      std::vector<int> off(rb.blocks.size());
-      int width = 0;
-      for (std::size_t k = 0; k < rb.blocks.size(); ++k) {
-        off[k] = width;
-        width += pb[rb.blocks[k]].size;
-      }
+      std::vector<const double*> jk(rb.blocks.size());  // each block's m × size Jacobian
       const double* jb = J.data() + rb.jacobian_offset;
+      for (std::size_t k = 0; k < rb.blocks.size(); ++k) {
+        jk[k] = jb;
+        jb += static_cast<std::size_t>(m) * pb[rb.blocks[k]].size;
+      }
       const double* rr = r.data() + rb.residual_offset;
       for (std::size_t k = 0; k < rb.blocks.size(); ++k) {
         const auto& b = pb[rb.blocks[k]];
         if (b.constant) continue;
         for (int j = 0; j < b.size; ++j) {
           double s = 0;
-          for (int row = 0; row < m; ++row) s += jb[row * width + off[k] + j] * rr[row];
+          for (int row = 0; row < m; ++row) s += jk[k][row * b.size + j] * rr[row];
           g_[b.offset + j] += s;
         }
       }
@@ -214,7 +213,7 @@ class NormalEquations {
         for (int j = 0; j < b.size; ++j)
           for (int ii = diag ? j : 0; ii < a.size; ++ii) {
             double s = 0;
-            for (int row = 0; row < m; ++row) s += jb[row * width + off[bp.k1] + ii] * jb[row * width + off[bp.k2] + j];
+            for (int row = 0; row < m; ++row) s += jk[bp.k1][row * a.size + ii] * jk[bp.k2][row * b.size + j];
             val[start[j] + ii - (diag ? j : 0)] += s;
           }
       }
@@ -272,6 +271,8 @@ class NormalEquations {
   std::vector<std::vector<int>> pair_start_;
   std::vector<int> diagonal_index_;
   Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>, Eigen::Lower> ldlt_;
+  std::vector<Eigen::MatrixXd> chunk_A_;
+  std::vector<Eigen::VectorXd> chunk_g_;
   bool analysed_ = false;
   Eigen::VectorXd g_;
 };
@@ -311,7 +312,8 @@ inline SolverSummary solve(const SolverOptions& options, Problem& problem) {
   ne.assemble(r, J, options.num_threads);
   double radius = options.initial_trust_region_radius, decrease = 2.0;
   const bool gauss_newton = options.method == SolverOptions::Method::gauss_newton;
-  Eigen::VectorXd delta, candidate, r_new;
+  Eigen::VectorXd delta, candidate, r_new, scale;
+  std::vector<double> J_new;
   summary.termination = Term::max_iterations;
   for (int it = 0; it < options.max_iterations; ++it) {
     if (elapsed() > options.max_seconds) {
@@ -325,8 +327,10 @@ inline SolverSummary solve(const SolverOptions& options, Problem& problem) {
     }
     ++summary.iterations;
     const Eigen::VectorXd diag = ne.diagonal();
-    Eigen::VectorXd scale = Eigen::VectorXd::Ones(n);
-    if (options.jacobi_scaling) scale = (1.0 / (1.0 + diag.array().max(0.0).sqrt())).matrix();
+    // Jacobi scaling from the first Jacobian's column norms, then kept (as Ceres does).
+    if (summary.iterations == 1)
+      scale = options.jacobi_scaling ? Eigen::VectorXd((1.0 / (1.0 + diag.array().max(0.0).sqrt())).matrix())
+                                     : Eigen::VectorXd::Ones(n);
     const Eigen::VectorXd sdiag = (diag.array() * scale.array().square())
                                       .max(options.min_lm_diagonal)
                                       .min(options.max_lm_diagonal)
@@ -359,7 +363,9 @@ inline SolverSummary solve(const SolverOptions& options, Problem& problem) {
       problem.scatter(candidate);
       bool valid = !options.step_check || options.step_check();
       double c = 0;
-      if (valid) valid = problem.evaluate(r_new, nullptr, c, options.num_threads);
+      // Residuals and Jacobian at once: most steps are accepted, and the dual
+      // numbers yield the residual anyway.
+      if (valid) valid = problem.evaluate(r_new, &J_new, c, options.num_threads);
       if (!valid) {
         ++summary.rejected_steps;
         continue;
@@ -401,11 +407,8 @@ inline SolverSummary solve(const SolverOptions& options, Problem& problem) {
     const double change = cost - new_cost;
     x = candidate;
     cost = new_cost;
-    if (!problem.evaluate(r, &J, cost, options.num_threads)) {  // cannot happen after a valid residual evaluation
-      summary.termination = Term::failure;
-      summary.message = "the Jacobian is not finite";
-      break;
-    }
+    std::swap(r, r_new);
+    std::swap(J, J_new);
     ne.assemble(r, J, options.num_threads);
     if (options.callback && !options.callback(it, cost)) {
       summary.termination = Term::user_stop;

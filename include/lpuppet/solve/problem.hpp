@@ -114,17 +114,18 @@ class Problem {
   /// Evaluates every residual block at the user's arrays.
   /// @param residuals  out: num_residuals() values, each block's residual already
   ///                   corrected for its loss and weight (so ½‖r‖² is the model cost)
-  /// @param jacobians  null, or out: num_jacobian_values() values, per block row-major
-  ///                   num_residuals × (sum of its block sizes), corrected alike
+  /// @param jacobians  null, or out: num_jacobian_values() values; per residual block,
+  ///                   for each of its parameter blocks a row-major num_residuals × size
+  ///                   matrix, one after the other; corrected alike
   /// @param cost       out: ½ Σ w ρ(‖r‖²)
-  /// @param chunks     the fixed work split (results do not depend on `threads`)
+  /// @param chunks     the fixed work split, 0 = evaluation_chunks() (results do not depend on `threads`)
   /// @return false if any block failed or produced a non-finite value
   bool evaluate(Eigen::VectorXd& residuals, std::vector<double>* jacobians, double& cost, int threads = 1,
-                int chunks = 64) const {
+                int chunks = 0) const {
     residuals.resize(num_residuals_);
     if (jacobians) jacobians->resize(static_cast<std::size_t>(num_jacobian_values_));
     const int nblocks = static_cast<int>(residuals_.size());
-    chunks = std::max(1, std::min(chunks, nblocks));
+    chunks = evaluation_chunks(chunks);
     std::vector<double> chunk_cost(static_cast<std::size_t>(chunks), 0.0);
     std::vector<char> chunk_ok(static_cast<std::size_t>(chunks), 1);
     parallel_for_chunks(chunks, threads, [&](int c) {
@@ -132,44 +133,26 @@ class Problem {
       const int end = static_cast<int>(static_cast<long long>(nblocks) * (c + 1) / chunks);
       std::vector<const double*> params;
       std::vector<double*> jac;
-      std::vector<double> scratch;
       double sum = 0;
       for (int i = begin; i < end; ++i) {
         const ResidualBlock& rb = residuals_[i];
+        const int m = rb.cost->num_residuals();
         params.clear();
         jac.clear();
+        // Jacobians are stored block after block, each row-major m × size.
         double* jv = jacobians ? jacobians->data() + rb.jacobian_offset : nullptr;
         int width = 0;
         for (int b : rb.blocks) {
           params.push_back(blocks_[b].values);
+          if (jv) jac.push_back(jv + static_cast<std::size_t>(m) * width);
           width += blocks_[b].size;
         }
-        // The cost writes per-block Jacobians; we keep them side by side in one
-        // row-major num_residuals × width array, so write into a scratch first.
-        const int m = rb.cost->num_residuals();
         double* r = residuals.data() + rb.residual_offset;
-        if (jv) {
-          if (scratch.size() < static_cast<std::size_t>(m) * width) scratch.resize(static_cast<std::size_t>(m) * width);
-          int off = 0;
-          for (int b : rb.blocks) {
-            jac.push_back(scratch.data() + static_cast<std::size_t>(m) * off);
-            off += blocks_[b].size;
-          }
-        }
         if (!rb.cost->evaluate(params.data(), r, jv ? jac.data() : nullptr)) {
           chunk_ok[c] = 0;
           return;
         }
-        if (jv) {
-          int off = 0;
-          for (std::size_t k = 0; k < rb.blocks.size(); ++k) {
-            const int s = blocks_[rb.blocks[k]].size;
-            for (int row = 0; row < m; ++row)
-              for (int j = 0; j < s; ++j) jv[row * width + off + j] = jac[k][row * s + j];
-            off += s;
-          }
-        }
-        sum += correct(rb, m, width, r, jv);
+        sum += correct(rb, m, jac, r, jv);
         for (int row = 0; row < m; ++row)
           if (!std::isfinite(r[row])) {
             chunk_ok[c] = 0;
@@ -190,6 +173,14 @@ class Problem {
     return true;
   }
 
+  /// The work split of evaluation and assembly: about 256 residual blocks a
+  /// chunk, at most 64 chunks; it depends on the problem only, never on threads.
+  int evaluation_chunks(int requested = 0) const {
+    const int nblocks = static_cast<int>(residuals_.size());
+    const int c = requested > 0 ? requested : std::min(64, nblocks / 256 + 1);
+    return std::max(1, std::min(c, std::max(1, nblocks)));
+  }
+
   /// The cost at the user's arrays (residuals only); +inf if it cannot be evaluated.
   double cost(int threads = 1) const {
     Eigen::VectorXd r;
@@ -206,19 +197,19 @@ class Problem {
 
   /// Applies loss and weight to a block's residual and Jacobian (Ceres' corrector,
   /// Triggs et al.), returning the block's cost ½ w ρ(s).
-  static double correct(const ResidualBlock& rb, int m, int width, double* r, double* J) {
+  static double correct(const ResidualBlock& rb, int m, const std::vector<double*>& jac, double* r, double* J) {
     double s = 0;
     for (int i = 0; i < m; ++i) s += r[i] * r[i];
     double block_cost = 0.5 * s;
-    double residual_scale = 1.0, alpha_sq_norm = 0.0, sqrt_rho1 = 1.0;
+    int width = 0;
+    for (std::size_t k = 0; k < rb.blocks.size(); ++k) width += rb.cost->parameter_block_sizes()[k];
     if (rb.loss) {
       double rho[3];
       rb.loss->evaluate(s, rho);
       block_cost = 0.5 * rho[0];
-      sqrt_rho1 = std::sqrt(std::max(rho[1], 0.0));
-      if (s == 0.0 || rho[2] <= 0.0) {
-        residual_scale = sqrt_rho1;
-      } else {
+      const double sqrt_rho1 = std::sqrt(std::max(rho[1], 0.0));
+      double residual_scale = sqrt_rho1, alpha_sq_norm = 0.0;
+      if (s != 0.0 && rho[2] > 0.0) {
         const double D = 1.0 + 2.0 * s * rho[2] / rho[1];
         const double alpha = 1.0 - std::sqrt(std::max(D, 0.0));
         residual_scale = sqrt_rho1 / (1 - alpha);
@@ -228,13 +219,16 @@ class Problem {
         if (alpha_sq_norm == 0.0) {
           for (int k = 0; k < m * width; ++k) J[k] *= sqrt_rho1;
         } else {
-          // J ← √ρ' (J − α/s r (rᵀ J))
-          std::vector<double> rtJ(static_cast<std::size_t>(width), 0.0);
-          for (int i = 0; i < m; ++i)
-            for (int j = 0; j < width; ++j) rtJ[j] += r[i] * J[i * width + j];
-          for (int i = 0; i < m; ++i)
-            for (int j = 0; j < width; ++j)
-              J[i * width + j] = sqrt_rho1 * (J[i * width + j] - alpha_sq_norm * r[i] * rtJ[j]);
+          // J ← √ρ' (J − α/s r (rᵀ J)), block by block
+          for (std::size_t b = 0; b < jac.size(); ++b) {
+            const int n = rb.cost->parameter_block_sizes()[b];
+            double* Jb = jac[b];
+            std::vector<double> rtJ(static_cast<std::size_t>(n), 0.0);
+            for (int i = 0; i < m; ++i)
+              for (int j = 0; j < n; ++j) rtJ[j] += r[i] * Jb[i * n + j];
+            for (int i = 0; i < m; ++i)
+              for (int j = 0; j < n; ++j) Jb[i * n + j] = sqrt_rho1 * (Jb[i * n + j] - alpha_sq_norm * r[i] * rtJ[j]);
+          }
         }
       }
       for (int i = 0; i < m; ++i) r[i] *= residual_scale;
