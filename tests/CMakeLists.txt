@@ -18,7 +18,7 @@ if(LPUPPET_SINGLE_INCLUDE)
   endforeach()
 endif()
 
-set(LPUPPET_TEST_STAGES core model render io synth solve energy)
+set(LPUPPET_TEST_STAGES core model render io synth solve energy match segment fit apps)
 foreach(stage IN LISTS LPUPPET_TEST_STAGES)
   file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${stage}/*.cpp)
   if(NOT sources)

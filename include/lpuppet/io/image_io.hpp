@@ -117,39 +117,42 @@ struct Decoded {
 
 inline Decoded decode_rgba(const std::string& path) {
   const cv::Mat m = decode_image(path);
-  double scale = 1.0;
-  bool clamp = false;
-  switch (m.depth()) {
-    case CV_8U: scale = 1.0 / 255.0; break;
-    case CV_16U: scale = 1.0 / 65535.0; break;  // 16-bit PNGs scaled to [0, 1]
-    case CV_32F:
-    case CV_64F: clamp = true; break;
-    default: throw Error(path, "not an image (unsupported pixel format)");
-  }
   const int nc = m.channels();
   if (nc < 1 || nc > 4) throw Error(path, "not an image (" + std::to_string(nc) + " channels)");
-  cv::Mat f;
-  m.convertTo(f, CV_MAKETYPE(CV_32F, nc), scale);
+  // Sample k of an 8-bit image is k / 255.0f exactly (and v / 65535.0f for
+  // 16-bit), so that writing 8 bits and reading back is lossless.
+  float lut[256];
+  for (int k = 0; k < 256; ++k) lut[k] = static_cast<float>(k) / 255.0f;
+  const int depth = m.depth();
+  if (depth != CV_8U && depth != CV_16U && depth != CV_32F && depth != CV_64F)
+    throw Error(path, "not an image (unsupported pixel format)");
+  auto value = [&](const cv::Mat& mat, int y, int i) -> float {
+    switch (depth) {
+      case CV_8U: return lut[mat.ptr<std::uint8_t>(y)[i]];
+      case CV_16U: return static_cast<float>(mat.ptr<std::uint16_t>(y)[i]) / 65535.0f;
+      default: {  // float images: clamped to [0, 1], NaN to 0
+        const double v = depth == CV_32F ? static_cast<double>(mat.ptr<float>(y)[i]) : mat.ptr<double>(y)[i];
+        return v > 0.0 ? static_cast<float>(std::min(v, 1.0)) : 0.0f;
+      }
+    }
+  };
   Decoded out;
-  out.rgb = ImageF(f.cols, f.rows, 3);
+  out.rgb = ImageF(m.cols, m.rows, 3);
   const bool has_alpha = nc == 2 || nc == 4;
-  if (has_alpha) out.alpha = ImageF(f.cols, f.rows, 1);
-  auto fix = [clamp](float v) { return clamp ? (v > 0.0f ? std::min(v, 1.0f) : 0.0f) : v; };
-  for (int y = 0; y < f.rows; ++y) {
-    const float* row = f.ptr<float>(y);
-    for (int x = 0; x < f.cols; ++x) {
-      const float* p = row + static_cast<std::size_t>(x) * nc;
+  if (has_alpha) out.alpha = ImageF(m.cols, m.rows, 1);
+  for (int y = 0; y < m.rows; ++y)
+    for (int x = 0; x < m.cols; ++x) {
+      const int i = x * nc;
       float* q = out.rgb.pixel(x, y);
       if (nc <= 2) {
-        q[0] = q[1] = q[2] = fix(p[0]);  // grey expanded to RGB
+        q[0] = q[1] = q[2] = value(m, y, i);  // grey expanded to RGB
       } else {
-        q[0] = fix(p[2]);  // OpenCV decodes BGR(A)
-        q[1] = fix(p[1]);
-        q[2] = fix(p[0]);
+        q[0] = value(m, y, i + 2);  // OpenCV decodes BGR(A)
+        q[1] = value(m, y, i + 1);
+        q[2] = value(m, y, i);
       }
-      if (has_alpha) out.alpha(x, y) = fix(p[nc - 1]);
+      if (has_alpha) out.alpha(x, y) = value(m, y, i + nc - 1);
     }
-  }
   return out;
 }
 
@@ -259,6 +262,27 @@ inline void write_rgb_png(const std::string& path, const ImageF& rgb) {
 inline void write_mask_png(const std::string& path, const Mask& mask) {
   io_detail::check_writable_image(path, mask.width, mask.height, mask.channels, {1});
   io_detail::write_file_atomic(path, io_detail::encode_png(to_cv(mask), path));
+}
+
+/// A label image as SPEC §7's STEM.labels.png: 8-bit, 0 background, k = 1 + the layer's index.
+inline void write_labels_png(const std::string& path, const LabelImage& labels) {
+  Mask m(labels.width, labels.height, 1, 0);
+  for (std::size_t i = 0; i < labels.data.size(); ++i) {
+    const int v = labels.data[i];
+    if (v > 254) throw Error(path, "cannot write a label image with more than 255 layers");
+    m.data[i] = static_cast<std::uint8_t>(v < 0 ? 0 : v + 1);
+  }
+  write_mask_png(path, m);
+}
+
+/// Reads a label image of SPEC §7 back: −1 background, else the layer index.
+inline LabelImage read_labels_png(const std::string& path) {
+  const cv::Mat raw = io_detail::decode_image(path);
+  if (raw.channels() != 1 || raw.depth() != CV_8U) throw Error(path, "not an 8-bit single-channel label image");
+  LabelImage out(raw.cols, raw.rows, 1, -1);
+  for (int y = 0; y < raw.rows; ++y)
+    for (int x = 0; x < raw.cols; ++x) out(x, y) = static_cast<int>(raw.at<std::uint8_t>(y, x)) - 1;
+  return out;
 }
 
 // ---- PFM ---------------------------------------------------------------------

@@ -73,6 +73,28 @@ inline std::string type_phrase(const json& j) {
   }
 }
 
+/// `s` with bytes that are not valid UTF-8 written as \xNN (nlohmann's
+/// parse errors quote the raw input they last read).
+inline std::string printable(const std::string& s) {
+  std::string out;
+  for (std::size_t i = 0; i < s.size();) {
+    const unsigned char c = static_cast<unsigned char>(s[i]);
+    std::size_t n = c < 0x80 ? 1 : (c >> 5) == 0x6 ? 2 : (c >> 4) == 0xE ? 3 : (c >> 3) == 0x1E ? 4 : 0;
+    for (std::size_t k = 1; n && k < n; ++k)
+      if (i + k >= s.size() || (static_cast<unsigned char>(s[i + k]) & 0xC0) != 0x80) n = 0;
+    if (n == 0) {
+      char buf[8];
+      std::snprintf(buf, sizeof buf, "\\x%02x", c);
+      out += buf;
+      ++i;
+    } else {
+      out.append(s, i, n);
+      i += n;
+    }
+  }
+  return out;
+}
+
 /// Parses JSON text; errors name `file`, with nlohmann's position for syntax errors.
 inline json parse_json_text(const std::string& text, const std::string& file) {
   if (text.find_first_not_of(" \t\r\n") == std::string::npos) throw Error(file, "empty file (expected JSON)");
@@ -102,12 +124,12 @@ inline json parse_json_text(const std::string& text, const std::string& file) {
     std::string what = e.what();
     const std::size_t p = what.find("] ");
     if (what.compare(0, 1, "[") == 0 && p != std::string::npos) what = what.substr(p + 2);
-    throw Error(file, "invalid JSON: " + what + " (byte " + std::to_string(e.byte) + ")");
+    throw Error(file, "invalid JSON: " + printable(what) + " (byte " + std::to_string(e.byte) + ")");
   } catch (const json::exception& e) {
     std::string what = e.what();
     const std::size_t p = what.find("] ");
     if (what.compare(0, 1, "[") == 0 && p != std::string::npos) what = what.substr(p + 2);
-    throw Error(file, "invalid JSON: " + what);
+    throw Error(file, "invalid JSON: " + printable(what));
   }
 }
 
