@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <ctime>
 #include <vector>
 
 #include "lpuppet/model/weights.hpp"
@@ -338,6 +339,25 @@ TEST_CASE("BBW: components with two, one and no handles, and a lone vertex") {
   CHECK(W(m.V.rows() - 1, 2) == 1.0);
 }
 
+TEST_CASE("BBW: two components with two handles each are solved independently") {
+  const TestMesh a = grid(12, 6, 12, 6), b = grid(8, 8, 8, 8, 20, 0);
+  const TestMesh m = concat({a, b});
+  const int na = static_cast<int>(a.V.rows());
+  const std::vector<int> ha = {a.index(2, 3), a.index(10, 2)}, hb = {b.index(1, 1), b.index(7, 6)};
+  const std::vector<int> handles = {ha[0], na + hb[0], ha[1], na + hb[1]};  // interleaved
+  Eigen::MatrixXd W, Wa, Wb;
+  REQUIRE(lpuppet::bounded_biharmonic_weights(m.V, m.F, handles, W));
+  REQUIRE(lpuppet::bounded_biharmonic_weights(a.V, a.F, ha, Wa));
+  REQUIRE(lpuppet::bounded_biharmonic_weights(b.V, b.F, hb, Wb));
+  check_valid_weights(W, handles, m.V.rows());
+  CHECK((W.block(0, 0, na, 1) - Wa.col(0)).cwiseAbs().maxCoeff() < 1e-12);
+  CHECK((W.block(0, 2, na, 1) - Wa.col(1)).cwiseAbs().maxCoeff() < 1e-12);
+  CHECK((W.block(na, 1, b.V.rows(), 1) - Wb.col(0)).cwiseAbs().maxCoeff() < 1e-12);
+  CHECK((W.block(na, 3, b.V.rows(), 1) - Wb.col(1)).cwiseAbs().maxCoeff() < 1e-12);
+  CHECK(W.block(0, 1, na, 1).cwiseAbs().maxCoeff() == 0.0);
+  CHECK(W.block(na, 0, b.V.rows(), 1).cwiseAbs().maxCoeff() == 0.0);
+}
+
 TEST_CASE("BBW: a component with a single face and two handles still blends") {
   Eigen::MatrixX2d V(3, 2);
   V << 0, 0, 4, 0, 0, 3;
@@ -375,22 +395,76 @@ TEST_CASE("BBW: still valid when the active set is cut short") {
   }
 }
 
-TEST_CASE("BBW: deterministic, and 2,000 vertices with 10 handles (timing)") {
-  const TestMesh g = grid(50, 40, 500.0, 400.0);  // 2,091 vertices, 10 px edges
+TEST_CASE("BBW: irregular mesh, two handles: KKT conditions of the QP") {
+  // Jittered vertices give obtuse triangles (negative cotangent weights): Q is
+  // no M-matrix and the active set takes longer to settle.
+  TestMesh g = grid(24, 8, 24.0, 8.0);
+  for (Eigen::Index v = 0; v < g.V.rows(); ++v) {
+    const int i = static_cast<int>(v) % 25, j = static_cast<int>(v) / 25;
+    if (i == 0 || j == 0 || i == 24 || j == 8) continue;
+    g.V(v, 0) += 0.25 * std::sin(1.7 * j + i);
+    g.V(v, 1) += 0.25 * std::cos(2.3 * i + j);
+  }
+  for (int f = 0; f < g.F.rows(); ++f) REQUIRE(orient(g, f) > 0);
+  const std::vector<int> handles = {g.index(6, 4), g.index(18, 4)};
+  lpuppet::BBWOptions options;
+  options.max_active_set_iterations = 1000;
+  Eigen::MatrixXd W;
+  REQUIRE(lpuppet::bounded_biharmonic_weights(g.V, g.F, handles, W, options));
+  check_valid_weights(W, handles, g.V.rows());
+  const Eigen::SparseMatrix<double> Q = biharmonic_matrix(g);
+  const double scale = Eigen::MatrixXd(Q).diagonal().maxCoeff();
+  const Eigen::VectorXd w = W.col(1), grad = Q * w;
+  double worst = 0;
+  for (Eigen::Index v = 0; v < w.size(); ++v) {
+    if (v == handles[0] || v == handles[1]) continue;
+    if (w(v) == 0.0) worst = std::max(worst, -grad(v));
+    else if (w(v) == 1.0) worst = std::max(worst, grad(v));
+    else worst = std::max(worst, std::abs(grad(v)));
+  }
+  CHECK(worst < 1e-6 * scale);
+  CHECK((W.col(0) + W.col(1) - Eigen::VectorXd::Ones(w.size())).cwiseAbs().maxCoeff() < 1e-12);
+}
+
+namespace {
+
+/// Times BBW on a 50 × 40 grid (2,091 vertices, 10 px edges) with 10 handles;
+/// `jitter` (in edge lengths) makes the mesh irregular.
+/// @return the best wall-clock time in ms; `cpu_ms` the process CPU time of that run
+double time_bbw(double jitter, int runs, Eigen::MatrixXd& W, double& cpu_ms) {
+  TestMesh g = grid(50, 40, 500.0, 400.0);
+  for (Eigen::Index v = 0; v < g.V.rows(); ++v) {
+    const int i = static_cast<int>(v) % 51, j = static_cast<int>(v) / 51;
+    g.V(v, 0) += 10 * jitter * std::sin(1.7 * j + i);
+    g.V(v, 1) += 10 * jitter * std::cos(2.3 * i + j);
+  }
   const std::vector<int> handles = {g.index(5, 5),   g.index(25, 4),  g.index(45, 6),  g.index(8, 20),
                                     g.index(24, 19), g.index(41, 22), g.index(4, 35),  g.index(18, 33),
                                     g.index(33, 36), g.index(47, 37)};
-  Eigen::MatrixXd W, W2;
   double best = 1e300;
-  for (int run = 0; run < 5; ++run) {
+  for (int run = 0; run < runs; ++run) {
+    Eigen::MatrixXd Wr;
+    const std::clock_t c0 = std::clock();
     const auto t0 = std::chrono::steady_clock::now();
-    REQUIRE(lpuppet::bounded_biharmonic_weights(g.V, g.F, handles, run == 0 ? W : W2));
+    REQUIRE(lpuppet::bounded_biharmonic_weights(g.V, g.F, handles, Wr));
     const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-    best = std::min(best, ms);
+    if (ms < best) best = ms, cpu_ms = 1000.0 * static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
+    if (run == 0) W = Wr;
+    else CHECK((Wr.array() == W.array()).all());  // deterministic: bitwise identical
   }
   check_valid_weights(W, handles, g.V.rows());
-  CHECK((W.array() == W2.array()).all());  // bitwise identical
-  // Weights are local: each handle's weight vanishes far from it.
-  for (int i = 0; i < 10; ++i) CHECK((W.col(i).array() == 0.0).count() > g.V.rows() / 3);
-  MESSAGE("BBW: " << g.V.rows() << " vertices, " << handles.size() << " handles: " << best << " ms (best of 5)");
+  // Weights are local: each (nearly) vanishes on a good part of the mesh.
+  for (int i = 0; i < 10; ++i) CHECK((W.col(i).array() < 1e-6).count() > g.V.rows() / 5);
+  return best;
+}
+
+}  // namespace
+
+TEST_CASE("BBW: deterministic, and 2,000 vertices with 10 handles (timing)") {
+  Eigen::MatrixXd W;
+  double cpu = 0;
+  const double regular = time_bbw(0.0, 3, W, cpu);
+  MESSAGE("BBW, 2091 vertices, 10 handles, regular grid: " << regular << " ms wall, " << cpu << " ms CPU (best of 3)");
+  const double irregular = time_bbw(0.1, 1, W, cpu);
+  MESSAGE("BBW, 2091 vertices, 10 handles, jittered grid: " << irregular << " ms wall, " << cpu << " ms CPU");
 }

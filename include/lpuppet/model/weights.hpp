@@ -14,13 +14,10 @@
 #include <limits>
 #include <numeric>
 #include <vector>
-#ifdef LPUPPET_BBW_DEBUG
-#include <cstdio>
-#endif
 
 namespace lpuppet {
 
-namespace detail {
+namespace bbw_detail {
 
 /// Whether face f is too thin to carry cotangent weights: twice its area is
 /// below 1e-12 times its longest squared edge (a 20°-quality mesh never is).
@@ -64,14 +61,14 @@ struct DisjointSets {
   }
 };
 
-}  // namespace detail
+}  // namespace bbw_detail
 
 /// Cotangent Laplacian of a 2-D triangle mesh (libigl's sign convention):
 /// L_ij = ½ (cot α_ij + cot β_ij) for an edge ij (α, β the angles opposite it),
 /// L_ii = −Σ_j L_ij. L is symmetric and NEGATIVE semi-definite (−L is the P1
 /// finite-element stiffness matrix), its rows sum to zero and L·(any affine
 /// function) vanishes at interior vertices. Degenerate faces (see
-/// detail::degenerate_face) contribute nothing; face orientation does not matter.
+/// bbw_detail::degenerate_face) contribute nothing; face orientation does not matter.
 /// @param V  #V by 2 vertex positions
 /// @param F  #F by 3 vertex indices into V
 /// @param L  output: #V by #V
@@ -84,7 +81,7 @@ void cotangent_laplacian(const Eigen::MatrixBase<DV>& V, const Eigen::MatrixBase
   for (Eigen::Index f = 0; f < F.rows(); ++f) {
     int idx[3];
     double p[3][2], cross;
-    if (!detail::face_geometry(V, F, f, idx, p, cross)) continue;
+    if (!bbw_detail::face_geometry(V, F, f, idx, p, cross)) continue;
     const double inv2a = 1.0 / std::abs(cross);
     for (int k = 0; k < 3; ++k) {
       // Corner k, opposite edge (i, j): cot = (e_ki · e_kj) / |e_ki × e_kj|.
@@ -114,7 +111,7 @@ void lumped_mass(const Eigen::MatrixBase<DV>& V, const Eigen::MatrixBase<DF>& F,
   for (Eigen::Index f = 0; f < F.rows(); ++f) {
     int idx[3];
     double p[3][2], cross;
-    if (!detail::face_geometry(V, F, f, idx, p, cross)) continue;
+    if (!bbw_detail::face_geometry(V, F, f, idx, p, cross)) continue;
     const double third = std::abs(cross) / 6.0;
     for (int k = 0; k < 3; ++k) M(idx[k]) += third;
   }
@@ -126,75 +123,97 @@ struct BBWOptions {
   double tolerance = 1e-9;             ///< bound violation (and relative multiplier sign) tolerance
 };
 
-namespace detail {
-inline double g_delta = 0;
+namespace bbw_detail {
 /// Active-set solve of min ½ xᵀKx − rᵀx subject to 0 ≤ x ≤ 1 (Jacobson et al.
-/// 2011 §3 solve the same QP with MOSEK; we follow libigl's active_set).
-/// K is symmetric positive definite. The equality-constrained subproblem keeps
-/// K's sparsity pattern: an active variable's row and column are zeroed but its
-/// diagonal kept, with the bound moved to the right-hand side, so `solver` —
-/// analysed once on K's pattern — only refactorises numerically.
-/// @param x  in: the unconstrained minimiser (warm start: its bound violations
-///           are the first active set); out: the solution, clamped to [0, 1]
+/// 2011 solve the same QP with MOSEK; this follows libigl's active_set): solve
+/// with the active bounds as equalities, add the violated bounds, release the
+/// active bounds whose multiplier has the wrong sign, until nothing changes.
+/// K is symmetric positive definite. Each subproblem is the principal block
+/// K_II of the inactive variables, eliminated in `order` (the fill-reducing
+/// order of all of K, computed once: the order it induces on a subset fills
+/// no more than K's own factor restricted to it, so no per-iteration AMD).
+/// @param order  the variables in elimination order (a permutation of 0..n−1)
+/// @param fixed  n flags: variables held at 0 throughout (other mesh components,
+///               decoupled from this problem since K is block-diagonal)
+/// @param x      in: the unconstrained minimiser (warm start: its bound
+///               violations are the first active set); out: the solution,
+///               clamped to [0, 1]
 /// @return false if a factorisation fails
-inline bool bounded_qp(const Eigen::SparseMatrix<double>& K, const Eigen::VectorXd& r,
-                       Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>>& solver, const BBWOptions& options,
-                       Eigen::VectorXd& x) {
-  const Eigen::Index n = K.rows();
+inline bool bounded_qp(const Eigen::SparseMatrix<double>& K, const Eigen::VectorXd& r, const std::vector<int>& order,
+                       const std::vector<char>& fixed, const BBWOptions& options, Eigen::VectorXd& x) {
+  using SpMat = Eigen::SparseMatrix<double>;
+  const int n = static_cast<int>(K.rows());
   const double tol = options.tolerance;
   // Multipliers are gradients of the quadratic: compare them on K's scale.
   const double gtol = tol * std::max(1e-300, K.diagonal().cwiseAbs().maxCoeff());
-  std::vector<signed char> state(static_cast<std::size_t>(n), 0);  // −1 at 0, +1 at 1, 0 free
+  // −1 at 0, +1 at 1, 0 free, 2 fixed at 0
+  std::vector<signed char> state(static_cast<std::size_t>(n), 0);
   bool any = false;
-  for (Eigen::Index k = 0; k < n; ++k) {
-    if (x(k) < -tol + g_delta) state[k] = -1, any = true;
-    else if (x(k) > 1 + tol - g_delta) state[k] = 1, any = true;
+  for (int k = 0; k < n; ++k) {
+    if (fixed[k]) state[k] = 2, x(k) = 0.0;
+    else if (x(k) < -tol) state[k] = -1, any = true;
+    else if (x(k) > 1 + tol) state[k] = 1, any = true;
   }
-  Eigen::SparseMatrix<double> A = K;  // same pattern, values rewritten each iteration
-  Eigen::VectorXd b(n), g(n);
+  Eigen::SimplicialLDLT<SpMat, Eigen::Upper, Eigen::NaturalOrdering<int>> solver;
+  std::vector<int> sub(static_cast<std::size_t>(n), -1), inactive, outer;
+  SpMat A;
+  Eigen::VectorXd b, y, g(n);
   for (int it = 0; any && it < options.max_active_set_iterations; ++it) {
-    // Equality-constrained subproblem: x_k = bound for active k.
-    b = r;
-    for (Eigen::Index j = 0; j < n; ++j) {
-      const bool aj = state[j] != 0;
-      for (Eigen::SparseMatrix<double>::InnerIterator ka(K, j), aa(A, j); ka; ++ka, ++aa) {
-        const Eigen::Index i = ka.row();
-        if (i == j) {
-          aa.valueRef() = ka.value();
-        } else if (aj || state[i] != 0) {
-          aa.valueRef() = 0.0;
-          if (aj && state[i] == 0 && state[j] > 0) b(i) -= ka.value();  // moves K_ij · 1 to the rhs
-        } else {
-          aa.valueRef() = ka.value();
+    // Equality-constrained subproblem: K_II x_I = r_I − K_IU 1 (U: active at 1).
+    inactive.clear();
+    for (int v : order)
+      if (state[v] == 0) sub[v] = static_cast<int>(inactive.size()), inactive.push_back(v);
+      else sub[v] = -1;
+    const int m = static_cast<int>(inactive.size());
+    if (m > 0) {
+      // Upper triangle of K_II in compressed columns, assembled directly: entry
+      // (c, j), c ≤ j, is appended to column j while c ascends, so rows come sorted.
+      outer.assign(static_cast<std::size_t>(m) + 1, 0);
+      for (int c = 0; c < m; ++c)
+        for (SpMat::InnerIterator e(K, inactive[c]); e; ++e)
+          if (sub[e.row()] >= c) ++outer[static_cast<std::size_t>(sub[e.row()]) + 1];
+      for (int j = 0; j < m; ++j) outer[j + 1] += outer[j];
+      A.resize(m, m);
+      A.resizeNonZeros(outer[m]);
+      std::copy(outer.begin(), outer.end(), A.outerIndexPtr());
+      b.resize(m);
+      for (int c = 0; c < m; ++c) {
+        b(c) = r(inactive[c]);
+        for (SpMat::InnerIterator e(K, inactive[c]); e; ++e) {
+          const int i = static_cast<int>(e.row());
+          if (sub[i] >= c) {
+            const int q = outer[sub[i]]++;
+            A.innerIndexPtr()[q] = c;
+            A.valuePtr()[q] = e.value();
+          } else if (state[i] == 1) {
+            b(c) -= e.value();
+          }
         }
       }
-      if (aj) b(j) = K.coeff(j, j) * (state[j] > 0 ? 1.0 : 0.0);
+      solver.compute(A);  // natural (pre-applied) order: a cheap symbolic pass
+      if (solver.info() != Eigen::Success) return false;
+      y = solver.solve(b);
+      if (solver.info() != Eigen::Success || !y.allFinite()) return false;
     }
-    solver.factorize(A);
-    if (solver.info() != Eigen::Success) return false;
-    x = solver.solve(b);
-    if (solver.info() != Eigen::Success || !x.allFinite()) return false;
+    for (int v = 0; v < n; ++v) x(v) = state[v] == 0 ? y(sub[v]) : (state[v] == 1 ? 1.0 : 0.0);
     g.noalias() = K * x - r;  // gradient; at an active bound it is the multiplier
     bool changed = false;
-    for (Eigen::Index k = 0; k < n; ++k) {
+    for (int k = 0; k < n; ++k) {
       signed char& s = state[k];
       if (s == 0) {
-        if (x(k) < -tol) s = -1, changed = true;       // add violated lower bound
+        if (x(k) < -tol) s = -1, changed = true;         // add violated lower bound
         else if (x(k) > 1 + tol) s = 1, changed = true;  // add violated upper bound
-      } else if ((s < 0 && g(k) < -gtol) || (s > 0 && g(k) > gtol)) {
+      } else if ((s == -1 && g(k) < -gtol) || (s == 1 && g(k) > gtol)) {
         s = 0, changed = true;  // wrong-sign multiplier: the bound holds x back, release it
       }
     }
-#ifdef LPUPPET_BBW_DEBUG
-    { int na=0,nu=0; for (auto c: state) { na += c<0; nu += c>0; } std::fprintf(stderr, "it %d changed %d lower %d upper %d\n", it, int(changed), na, nu); }
-#endif
     if (!changed) break;
   }
   x = x.cwiseMax(0.0).cwiseMin(1.0);
   return true;
 }
 
-}  // namespace detail
+}  // namespace bbw_detail
 
 /// Bounded biharmonic weights (Jacobson et al. 2011; SPEC §1): for each handle i,
 /// w_i minimises ½ wᵀ L M⁻¹ L w (L: cotangent_laplacian, M: lumped_mass) subject
@@ -241,11 +260,11 @@ bool bounded_biharmonic_weights(const Eigen::MatrixBase<DV>& V, const Eigen::Mat
   // Components through the faces the Laplacian sees (non-degenerate ones): on
   // each, L's null space is the constants, so Q_ff below is definite once a
   // component holds a fixed value.
-  detail::DisjointSets sets(nv);
+  bbw_detail::DisjointSets sets(nv);
   for (Eigen::Index f = 0; f < F.rows(); ++f) {
     int idx[3];
     double p[3][2], cross;
-    if (!detail::face_geometry(V, F, f, idx, p, cross)) continue;
+    if (!bbw_detail::face_geometry(V, F, f, idx, p, cross)) continue;
     sets.unite(idx[0], idx[1]);
     sets.unite(idx[1], idx[2]);
   }
@@ -313,8 +332,9 @@ bool bounded_biharmonic_weights(const Eigen::MatrixBase<DV>& V, const Eigen::Mat
   K.setFromTriplets(kt.begin(), kt.end());
   K.makeCompressed();
 
-  // One symbolic analysis for every solve: the unconstrained biharmonic
-  // solutions (the warm starts) and all active-set subproblems share K's pattern.
+  // One fill-reducing (AMD) ordering for every solve: the unconstrained
+  // biharmonic solutions (the warm starts) use it directly, the active-set
+  // subproblems the order it induces on their free variables.
   Eigen::SimplicialLDLT<SpMat> solver;
   solver.analyzePattern(K);
   solver.factorize(K);
@@ -322,11 +342,19 @@ bool bounded_biharmonic_weights(const Eigen::MatrixBase<DV>& V, const Eigen::Mat
   Eigen::MatrixXd X = solver.solve(R);
   if (solver.info() != Eigen::Success || !X.allFinite()) return false;
 
+  // Elimination order of K for the active-set subproblems (P maps a variable to its position).
+  std::vector<int> order(static_cast<std::size_t>(nf));
+  for (int k = 0; k < nf; ++k) order[solver.permutationP().indices()(k)] = k;
+
   Eigen::VectorXd x, r;
+  std::vector<char> fixed(static_cast<std::size_t>(nf));
   for (int i = 0; i < nh; ++i) {
+    const int c = sets.find(handle_vertices[i]);
+    if (handles_in[c] < 2) continue;  // rigid component: done above, zero elsewhere
+    for (int k = 0; k < nf; ++k) fixed[k] = sets.find(free_vertex[k]) != c;
     x = X.col(i);
     r = R.col(i);
-    if (!detail::bounded_qp(K, r, solver, options, x)) return false;
+    if (!bbw_detail::bounded_qp(K, r, order, fixed, options, x)) return false;
     for (int k = 0; k < nf; ++k) W(free_vertex[k], i) = x(k);
   }
 
