@@ -3,10 +3,14 @@
 /// Umbrella header: the whole toolkit, stage by stage. It is also the root of
 /// the generated single header (tools/amalgamate).
 
-// core: image, geometry, errors
+// core: dual numbers, images, geometry, errors, threads
+#include "core/dual.hpp"
 #include "core/error.hpp"
+#include "core/filter.hpp"
 #include "core/geometry.hpp"
 #include "core/image.hpp"
+#include "core/parallel.hpp"
+#include "core/scalar.hpp"
 
 // model: the puppet, its meshes, weights and skinning (SPEC §1)
 #include "model/build.hpp"
@@ -20,6 +24,20 @@
 // render: P(Θ) with the inverse map (SPEC §1)
 #include "render/rasterize.hpp"
 
+// solve: residual blocks, robust losses, Levenberg–Marquardt
+#include "solve/cost.hpp"
+#include "solve/levenberg_marquardt.hpp"
+#include "solve/loss.hpp"
+#include "solve/problem.hpp"
+
+// energy: the terms of the dense registration (SPEC §2.2)
+#include "energy/arap.hpp"
+#include "energy/chained_cost.hpp"
+#include "energy/color.hpp"
+#include "energy/correspondence.hpp"
+#include "energy/joint.hpp"
+#include "energy/skinned_point.hpp"
+
 // io: puppet folders, images, poses (SPEC §6, §7)
 #include "io/image_io.hpp"
 #include "io/pose_io.hpp"
@@ -27,3 +45,5 @@
 
 // synth: the generated characters (demo, tests, benchmarks)
 #include "synth/characters.hpp"
+#include "synth/ground_truth.hpp"
+#include "synth/posing.hpp"
