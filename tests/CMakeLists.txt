@@ -33,5 +33,11 @@ foreach(stage IN LISTS LPUPPET_TEST_STAGES)
     LPUPPET_SHARED_DATA="${PROJECT_SOURCE_DIR}/../shared/data"
     LPUPPET_TEST_TMP="${CMAKE_CURRENT_BINARY_DIR}/tmp_${stage}")
   add_test(NAME ${stage} COMMAND test_${stage} --no-intro=true)
-  set_tests_properties(${stage} PROPERTIES LABELS unit)
+  # Stages that fit whole characters are integration tests: the sanitizer and
+  # single-header passes of .ci/run run the unit tests only.
+  if(stage STREQUAL "fit")
+    set_tests_properties(${stage} PROPERTIES LABELS integration)
+  else()
+    set_tests_properties(${stage} PROPERTIES LABELS unit)
+  endif()
 endforeach()

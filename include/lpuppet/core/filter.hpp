@@ -1,9 +1,11 @@
 #pragma once
 /// @file filter.hpp
-/// Separable Gaussian blur of an image (all channels), border clamped.
+/// Gaussian blur of an image (all channels), border clamped.
 #include <algorithm>
 #include <cmath>
 #include <vector>
+
+#include <opencv2/imgproc.hpp>
 
 #include "image.hpp"
 
@@ -12,26 +14,12 @@ namespace lpuppet {
 /// @param sigma  standard deviation in pixels (≤ 0: a copy)
 inline ImageF gaussian_blur(const ImageF& in, double sigma) {
   if (sigma <= 0 || in.empty()) return in;
+  ImageF out(in.width, in.height, in.channels);
+  // OpenCV's separable filter on headers over our buffers (no copies); border replicated.
+  const cv::Mat src(in.height, in.width, CV_32FC(in.channels), const_cast<float*>(in.data.data()));
+  cv::Mat dst(out.height, out.width, CV_32FC(out.channels), out.data.data());
   const int r = std::max(1, static_cast<int>(std::ceil(3 * sigma)));
-  std::vector<float> k(2 * r + 1);
-  double sum = 0;
-  for (int i = -r; i <= r; ++i) sum += k[i + r] = static_cast<float>(std::exp(-0.5 * i * i / (sigma * sigma)));
-  for (float& v : k) v = static_cast<float>(v / sum);
-  ImageF tmp(in.width, in.height, in.channels), out(in.width, in.height, in.channels);
-  for (int y = 0; y < in.height; ++y)
-    for (int x = 0; x < in.width; ++x)
-      for (int c = 0; c < in.channels; ++c) {
-        float s = 0;
-        for (int i = -r; i <= r; ++i) s += k[i + r] * in(std::clamp(x + i, 0, in.width - 1), y, c);
-        tmp(x, y, c) = s;
-      }
-  for (int y = 0; y < in.height; ++y)
-    for (int x = 0; x < in.width; ++x)
-      for (int c = 0; c < in.channels; ++c) {
-        float s = 0;
-        for (int i = -r; i <= r; ++i) s += k[i + r] * tmp(x, std::clamp(y + i, 0, in.height - 1), c);
-        out(x, y, c) = s;
-      }
+  cv::GaussianBlur(src, dst, cv::Size(2 * r + 1, 2 * r + 1), sigma, sigma, cv::BORDER_REPLICATE);
   return out;
 }
 

@@ -113,6 +113,69 @@ class ChainedCost : public CostFunction {
   Vec2d centre_;
 };
 
+/// Many single-point elements of one layer in one residual block (the colour
+/// term has one a pixel): the per-block overhead of the solver is paid once a
+/// batch. Parameter blocks: the layer, then the scale if `with_scale`.
+template <class Element, int NumResiduals>
+class BatchedPointCost : public CostFunction {
+ public:
+  BatchedPointCost(std::vector<Element> elements, std::vector<SkinnedPoint> points, const std::vector<Vec2d>* handles,
+                   bool with_scale = false, Vec2d centre = Vec2d::Zero())
+      : elements_(std::move(elements)), points_(std::move(points)), handles_(handles), with_scale_(with_scale),
+        centre_(centre) {
+    num_residuals_ = NumResiduals * static_cast<int>(points_.size());
+    block_sizes_ = {3 * static_cast<int>(handles_->size())};
+    if (with_scale_) block_sizes_.push_back(1);
+  }
+
+  bool evaluate(double const* const* parameters, double* residuals, double** jacobians) const override {
+    using Jet = Dual<double, 3>;
+    const double s = with_scale_ ? parameters[1][0] : 1.0;
+    const int n = block_sizes_[0];
+    double* J = jacobians ? jacobians[0] : nullptr;
+    double* Js = jacobians && with_scale_ ? jacobians[1] : nullptr;
+    if (J) std::fill(J, J + num_residuals_ * n, 0.0);
+    Eigen::MatrixXd dq(3, n);
+    for (std::size_t k = 0; k < points_.size(); ++k) {
+      const SkinnedPoint& p = points_[k];
+      double* r = residuals + NumResiduals * k;
+      Eigen::Vector3d v;
+      if (J) v = skinned_pose_jacobian(p, *handles_, parameters[0], dq);
+      else v = skinned_pose<double>(p, *handles_, parameters[0]);
+      const double ps = p.scaled ? s : 1.0;
+      const double q[3] = {p.scaled ? centre_.x() + s * (v[0] - centre_.x()) : v[0],
+                           p.scaled ? centre_.y() + s * (v[1] - centre_.y()) : v[1], v[2]};
+      if (!J && !Js) {
+        if (!elements_[k](q, r)) return false;
+        continue;
+      }
+      const Jet qj[3] = {Jet::variable(q[0], 0), Jet::variable(q[1], 1), Jet::variable(q[2], 2)};
+      Jet rj[NumResiduals];
+      if (!elements_[k](qj, rj)) return false;
+      for (int i = 0; i < NumResiduals; ++i) {
+        r[i] = rj[i].a;
+        if (J) {
+          double* row = J + (NumResiduals * k + i) * n;
+          for (int h : p.handles)
+            for (int c = 3 * h; c < 3 * h + 3; ++c)
+              row[c] = rj[i].v[0] * ps * dq(0, c) + rj[i].v[1] * ps * dq(1, c) + rj[i].v[2] * dq(2, c);
+        }
+        if (Js)
+          Js[NumResiduals * k + i] =
+              p.scaled ? rj[i].v[0] * (v[0] - centre_.x()) + rj[i].v[1] * (v[1] - centre_.y()) : 0.0;
+      }
+    }
+    return true;
+  }
+
+ private:
+  std::vector<Element> elements_;
+  std::vector<SkinnedPoint> points_;
+  const std::vector<Vec2d>* handles_;
+  bool with_scale_;
+  Vec2d centre_;
+};
+
 /// The same residual as one Ceres-style functor over a single layer's
 /// parameters (and the scale): `template <class T> bool operator()(const T*
 /// params, [const T* scale,] T* r) const`, for AutoDiffCost, Ceres'

@@ -10,6 +10,7 @@
 /// Least-squares form [choice]: residuals m (I − f)/√3 and (1 − m), whose
 /// squares give m² ‖I − f‖²/3 + (1 − m)²: equal to E_pixel where m is 0 or 1,
 /// and smooth where E_pixel's square root is not (at the optimum m = 1, f = I).
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <memory>
@@ -121,31 +122,92 @@ inline double color_energy(const Puppet& puppet, const Pose& pose, int l, const 
   return sum / static_cast<double>(pixels.size());
 }
 
-/// Adds τ_color E_color of layer l over `pixels` (reference pixel centres).
-/// @param scale  the global scale's parameter block (1 value), or null to keep s = 1
-/// @param level  which blurred level of the target to sample
-inline void add_color_residuals(Problem& problem, const Puppet& puppet, int l, const MeshLocator& locator,
-                                double* params, double* scale, const std::vector<Vec2d>& pixels,
-                                const ColorTarget& target, double tau, int level = 0) {
-  if (pixels.empty()) return;
+/// The colour term's points of one layer: its skinned reference pixels and
+/// their colours I_l(x), computed once and reused across levels and trials.
+struct LayerColorPoints {
+  int layer = 0;
+  std::vector<SkinnedPoint> points;
+  std::vector<std::array<float, 3>> colours;
+};
+
+inline LayerColorPoints color_points(const Puppet& puppet, int l, const MeshLocator& locator,
+                                     const std::vector<Vec2d>& pixels) {
+  LayerColorPoints out;
+  out.layer = l;
   const Layer& layer = puppet.layers[l];
-  const std::vector<LayerBlock> blocks = {LayerBlock{&layer.handles}};
-  const double sw = std::sqrt(2.0 * tau / static_cast<double>(pixels.size()));
+  out.points.reserve(pixels.size());
+  out.colours.reserve(pixels.size());
   for (const Vec2d& x : pixels) {
-    ColorElement e;
-    e.rgb = &target.rgb[level];
-    e.mask = &target.mask[level];
+    out.points.push_back(make_skinned_point(layer, locator, x));
     const int xi = static_cast<int>(std::lround(x.x())), yi = static_cast<int>(std::lround(x.y()));
     const float* c = layer.texture.pixel(xi, yi);
-    e.colour = {c[0], c[1], c[2]};
-    e.sqrt_weight = sw;
-    std::array<SkinnedPoint, 1> pts = {make_skinned_point(layer, locator, x)};
-    auto cost = std::make_shared<ChainedCost<ColorElement, 1, 4>>(e, pts, blocks, scale != nullptr, puppet.centroid);
+    out.colours.push_back({c[0], c[1], c[2]});
+  }
+  return out;
+}
+
+/// The solver's cost of τ_color E_color (½ Σ r², the least-squares form) at a
+/// layer's parameters and scale, without building a problem.
+inline double color_cost(const Puppet& puppet, const LayerColorPoints& cp, const double* params, double scale,
+                         const ColorTarget& target, double tau, int level = 0) {
+  if (cp.points.empty()) return 0.0;
+  const Layer& layer = puppet.layers[cp.layer];
+  ColorElement e;
+  e.rgb = &target.rgb[level];
+  e.mask = &target.mask[level];
+  e.sqrt_weight = std::sqrt(2.0 * tau / static_cast<double>(cp.points.size()));
+  double sum = 0;
+  for (std::size_t k = 0; k < cp.points.size(); ++k) {
+    const Eigen::Vector3d v = skinned_pose<double>(cp.points[k], layer.handles, params);
+    const double q[3] = {puppet.centroid.x() + scale * (v[0] - puppet.centroid.x()),
+                         puppet.centroid.y() + scale * (v[1] - puppet.centroid.y()), v[2]};
+    e.colour = cp.colours[k];
+    double r[4];
+    e(q, r);
+    sum += r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3];
+  }
+  return 0.5 * sum;
+}
+
+/// Adds τ_color E_color of a layer over its colour points, in batches of
+/// `batch` pixels a residual block.
+/// @param scale  the global scale's parameter block (1 value), or null to keep s = 1
+/// @param level  which blurred level of the target to sample
+inline void add_color_residuals(Problem& problem, const Puppet& puppet, const LayerColorPoints& cp, double* params,
+                                double* scale, const ColorTarget& target, double tau, int level = 0,
+                                int batch = 64) {
+  if (cp.points.empty()) return;
+  const Layer& layer = puppet.layers[cp.layer];
+  const double sw = std::sqrt(2.0 * tau / static_cast<double>(cp.points.size()));
+  using Cost = BatchedPointCost<ColorElement, 4>;
+  for (std::size_t begin = 0; begin < cp.points.size(); begin += static_cast<std::size_t>(batch)) {
+    const std::size_t end = std::min(cp.points.size(), begin + static_cast<std::size_t>(batch));
+    std::vector<ColorElement> elements;
+    elements.reserve(end - begin);
+    for (std::size_t k = begin; k < end; ++k) {
+      ColorElement e;
+      e.rgb = &target.rgb[level];
+      e.mask = &target.mask[level];
+      e.colour = cp.colours[k];
+      e.sqrt_weight = sw;
+      elements.push_back(e);
+    }
+    std::vector<SkinnedPoint> pts(cp.points.begin() + static_cast<std::ptrdiff_t>(begin),
+                                  cp.points.begin() + static_cast<std::ptrdiff_t>(end));
+    auto cost = std::make_shared<Cost>(std::move(elements), std::move(pts), &layer.handles, scale != nullptr,
+                                       puppet.centroid);
     if (scale)
       problem.add_residual_block(cost, nullptr, params, scale);
     else
       problem.add_residual_block(cost, nullptr, params);
   }
+}
+
+/// Adds τ_color E_color of layer l over `pixels` (reference pixel centres).
+inline void add_color_residuals(Problem& problem, const Puppet& puppet, int l, const MeshLocator& locator,
+                                double* params, double* scale, const std::vector<Vec2d>& pixels,
+                                const ColorTarget& target, double tau, int level = 0) {
+  add_color_residuals(problem, puppet, color_points(puppet, l, locator, pixels), params, scale, target, tau, level);
 }
 
 }  // namespace lpuppet

@@ -1,0 +1,213 @@
+#pragma once
+/// @file dense_registration.hpp
+/// Dense registration (paper §4.2, SPEC §2.2): minimise
+///   E(Θ) = τ_corrs E_corrs + τ_color E_color + τ_joint E_joint + τ_arap E_arap
+/// layer by layer in tree order, each parent held fixed for its children's
+/// joints, the global scale solved with the root and held for the children,
+/// coarse to fine over blurred copies of the target so that the basin is wide.
+#include <Eigen/Core>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <functional>
+#include <limits>
+#include <vector>
+
+#include "../energy/arap.hpp"
+#include "../energy/color.hpp"
+#include "../energy/correspondence.hpp"
+#include "../energy/joint.hpp"
+#include "../model/lbs.hpp"
+#include "../model/pose.hpp"
+#include "../model/puppet.hpp"
+#include "../render/rasterize.hpp"
+#include "../solve/levenberg_marquardt.hpp"
+
+namespace lpuppet {
+
+/// Turns a layer's skinned shape by φ about the point c (unscaled coordinates):
+/// θ_i += φ, t_i = R(φ)(h_i + t_i − c) + c − h_i.
+inline void turn_layer(const Layer& layer, double phi, const Vec2d& c, double* params) {
+  for (int i = 0; i < layer.handle_count(); ++i) {
+    const Vec2d h = layer.handles[i];
+    const Vec2d t = rotate<double>(phi, h + Vec2d(params[3 * i + 1], params[3 * i + 2]) - c) + c - h;
+    params[3 * i] += phi;
+    params[3 * i + 1] = t.x();
+    params[3 * i + 2] = t.y();
+  }
+}
+
+/// The pivot of a layer's rotation search: its first joint where the layer
+/// puts it now, or (the root, or no joint) the posed centroid of its opaque pixels.
+inline Vec2d layer_pivot(const Layer& layer, const MeshLocator& locator, const double* params) {
+  if (!layer.joints.empty()) return skin_point<double>(layer, params, locator.locate(layer.joints[0].at));
+  Vec2d sum = Vec2d::Zero();
+  double n = 0;
+  for (int y = 0; y < layer.alpha.height; y += 2)
+    for (int x = 0; x < layer.alpha.width; x += 2)
+      if (opaque(layer.alpha, x, y)) sum += Vec2d(x, y), n += 1;
+  const Vec2d c = n > 0 ? Vec2d(sum / n) : Vec2d::Zero();
+  return skin_point<double>(layer, params, locator.locate(c));
+}
+
+struct DenseRegistrationOptions {
+  double tau_color = 3.0;   ///< τ_color (SPEC §2.2: 3·it in iteration it)
+  double tau_corrs = 1.0;   ///< τ_corrs
+  double tau_joint = 1.0;   ///< τ_joint
+  double tau_arap = 1.0;    ///< τ_arap
+  /// Coarse-to-fine: the levels of the ColorTarget used, coarsest first
+  /// (all its levels by default, down to 0, the frame itself).
+  int coarsest_level = -1;
+  /// Solve the global scale (SPEC §1). Colour alone cannot tell the root's
+  /// scale (a shrunken root hides its occluded and boundary pixels), so [choice]:
+  /// the scale starts from the ratio of the character's areas in the target and
+  /// in the current render, is held while the layers are solved one by one,
+  /// and is solved in the final joint refinement of all layers.
+  bool solve_scale = true;
+  /// Before the coarsest level, try turning the layer about its joint (the
+  /// root: about its centroid) by ±k·rotation_step up to ±rotation_range and
+  /// start from the best [choice: two limbs of one colour make the colour
+  /// energy bimodal, and its coarse levels alone do not always pick the right mode].
+  /// A prior on how far a layer turns between its start and the target: 40°
+  /// (the root 20°); farther motion is for the sparse correspondences (§2.1).
+  double rotation_range = 0.69813170079773179;
+  double root_rotation_range = 0.3490658503988659;
+  double rotation_step = 0.17453292519943295;  ///< 10°
+  /// After the layer-by-layer pass, refine all layers and the scale together
+  /// on the finest level (the same energy, every block free).
+  bool joint_refinement = true;
+  SolverOptions solver = [] {
+    SolverOptions o;
+    o.max_iterations = 30;
+    o.function_tolerance = 1e-7;
+    o.parameter_tolerance = 1e-7;
+    return o;
+  }();
+};
+
+struct DenseRegistrationReport {
+  std::vector<SolverSummary> layers;  ///< the last level's summary of each layer, by layer index
+  SolverSummary joint;                ///< the joint refinement of all layers
+  int solves = 0;
+  double seconds = 0;
+};
+
+/// Registers the puppet to a target frame, starting from `start`.
+/// @param target         the frame and the character mask, with blurred levels
+/// @param layer_targets  optional, per layer: a target with that layer's soft mask
+///                       (SPEC §2.4; null entries or an empty vector: `target`)
+/// @param corrs          sparse correspondences (may be empty)
+/// @return the registered pose
+inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorTarget& target,
+                           const std::vector<Correspondence>& corrs, const DenseRegistrationOptions& options = {},
+                           const std::vector<const ColorTarget*>& layer_targets = {},
+                           DenseRegistrationReport* report = nullptr) {
+  Pose pose = start;
+  double scale = pose.scale;
+  const Rendering current = render(puppet, start);
+  if (options.solve_scale) {
+    double target_area = 0, render_area = 0;
+    for (float m : target.mask[0].data) target_area += m;
+    for (std::uint8_t a : current.alpha.data) render_area += a / 255.0;
+    if (target_area > 0 && render_area > 0) scale = std::clamp(scale * std::sqrt(target_area / render_area), 0.25, 4.0);
+  }
+  std::vector<MeshLocator> locators;
+  locators.reserve(puppet.layers.size());
+  for (const Layer& l : puppet.layers) locators.emplace_back(l.mesh);
+  if (report) report->layers.assign(puppet.layers.size(), SolverSummary{});
+  const auto t0 = std::chrono::steady_clock::now();
+  for (int l : puppet.tree_order()) {
+    const Layer& layer = puppet.layers[l];
+    const ColorTarget& t =
+        (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
+    const LayerColorPoints cp =
+        color_points(puppet, l, locators[l], visible_reference_pixels(puppet, pose, l, current, locators[l]));
+    const int coarsest = options.coarsest_level < 0 ? t.levels() - 1 : std::min(options.coarsest_level, t.levels() - 1);
+    for (int level = coarsest; level >= 0; --level) {
+      const double range = layer.parent < 0 ? options.root_rotation_range : options.rotation_range;
+      if (level == coarsest && range > 0 && options.rotation_step > 0 && !cp.points.empty()) {
+        // Rotation search on the colour term of the coarsest level.
+        const Vec2d c = layer_pivot(layer, locators[l], pose.layers[l].data());
+        const Eigen::VectorXd keep = pose.layers[l];
+        Eigen::VectorXd best = keep;
+        double best_cost = std::numeric_limits<double>::infinity();
+        const int steps = static_cast<int>(std::floor(range / options.rotation_step + 1e-9));
+        for (int k = 0; k <= 2 * steps; ++k) {
+          const double phi = (k % 2 ? 1 : -1) * ((k + 1) / 2) * options.rotation_step;  // 0, −Δ, +Δ, −2Δ, ...
+          pose.layers[l] = keep;
+          turn_layer(layer, phi, c, pose.layers[l].data());
+          const double cost = color_cost(puppet, cp, pose.layers[l].data(), scale, t, options.tau_color, level);
+          if (cost < best_cost) best_cost = cost, best = pose.layers[l];
+        }
+        pose.layers[l] = best;
+      }
+      Problem problem;
+      double* params = pose.layers[l].data();
+      problem.add_parameter_block(params, layer.parameter_count());
+      problem.add_parameter_block(&scale, 1);
+      add_color_residuals(problem, puppet, cp, params, &scale, t, options.tau_color, level);
+      add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs);
+      add_arap_residuals(problem, layer, params, options.tau_arap);
+      if (layer.parent >= 0 && !layer.joints.empty()) {
+        double* parent_params = pose.layers[layer.parent].data();
+        add_joint_residuals(problem, puppet, l, parent_params, params, options.tau_joint);
+        problem.set_parameter_block_constant(parent_params);
+      }
+      problem.set_parameter_block_constant(&scale);
+      if (problem.residual_blocks().empty()) break;
+      SolverOptions so = options.solver;
+      if (layer.handle_count() > 1) {
+        // Reject a step that inverts a face (SPEC §2.2).
+        so.step_check = [&layer, params] {
+          Eigen::Matrix<double, Eigen::Dynamic, 2> V;
+          skin_vertices<double>(layer, params, V);
+          return no_inverted_face(layer, V);
+        };
+      }
+      const SolverSummary s = solve(so, problem);
+      if (report) {
+        report->layers[l] = s;
+        ++report->solves;
+      }
+    }
+  }
+  if (options.joint_refinement) {
+    Problem problem;
+    std::vector<std::vector<Vec2d>> pixels(puppet.layers.size());
+    for (int l = 0; l < puppet.layer_count(); ++l) {
+      const Layer& layer = puppet.layers[l];
+      const ColorTarget& t =
+          (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
+      double* params = pose.layers[l].data();
+      problem.add_parameter_block(params, layer.parameter_count());
+      add_color_residuals(problem, puppet, l, locators[l], params, &scale,
+                          visible_reference_pixels(puppet, pose, l, current, locators[l]), t, options.tau_color, 0);
+      add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs);
+      add_arap_residuals(problem, layer, params, options.tau_arap);
+      if (layer.parent >= 0 && !layer.joints.empty())
+        add_joint_residuals(problem, puppet, l, pose.layers[layer.parent].data(), params, options.tau_joint);
+    }
+    problem.add_parameter_block(&scale, 1);
+    if (!options.solve_scale) problem.set_parameter_block_constant(&scale);
+    SolverOptions so = options.solver;
+    so.step_check = [&] {
+      for (int l = 0; l < puppet.layer_count(); ++l) {
+        if (puppet.layers[l].handle_count() <= 1) continue;
+        Eigen::Matrix<double, Eigen::Dynamic, 2> V;
+        skin_vertices<double>(puppet.layers[l], pose.layers[l].data(), V);
+        if (!no_inverted_face(puppet.layers[l], V)) return false;
+      }
+      return true;
+    };
+    const SolverSummary s = solve(so, problem);
+    if (report) {
+      report->joint = s;
+      ++report->solves;
+    }
+  }
+  pose.scale = scale;
+  if (report) report->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return pose;
+}
+
+}  // namespace lpuppet

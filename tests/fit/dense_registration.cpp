@@ -1,0 +1,124 @@
+// Dense registration against ground truth on generated characters: from the
+// reference pose to targets up to 30° and 20 px away per layer.
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <lpuppet/fit/dense_registration.hpp>
+#include <lpuppet/synth/characters.hpp>
+#include <lpuppet/synth/ground_truth.hpp>
+#include <lpuppet/synth/posing.hpp>
+#include <random>
+
+using namespace lpuppet;
+
+namespace {
+struct Error2 {
+  double mean = 0, max = 0;
+};
+// Where the fitted pose puts each reference pixel visible in the target, against the truth.
+Error2 visible_error(const Puppet& p, const Pose& fit, const TruthFrame& f) {
+  Error2 e;
+  long n = 0;
+  for (int l = 0; l < p.layer_count(); ++l) {
+    const Layer& layer = p.layers[l];
+    const MeshLocator loc(layer.mesh);
+    for (int y = 0; y < f.alpha.height; ++y)
+      for (int x = 0; x < f.alpha.width; ++x) {
+        if (f.validity(l, x, y) != TruthValidity::visible) continue;
+        const Vec2d q = apply_scale<double>(fit.scale, p.centroid,
+                                            skin_point<double>(layer, fit.layers[l].data(), loc.locate(Vec2d(x, y))));
+        const double d = (q - Vec2d(f.location[l](x, y, 0), f.location[l](x, y, 1))).norm();
+        e.mean += d;
+        e.max = std::max(e.max, d);
+        ++n;
+      }
+  }
+  e.mean /= std::max<long>(1, n);
+  return e;
+}
+
+PoseRanges up_to_30_degrees() {
+  PoseRanges r;
+  r.limb = 30.0 * 3.14159265358979 / 180;
+  r.body_rotation = 15.0 * 3.14159265358979 / 180;
+  r.translation = 20;
+  r.scale_min = 0.9;
+  r.scale_max = 1.1;
+  return r;
+}
+
+// True correspondences: `per_layer` visible reference pixels of each layer and where they land.
+std::vector<Correspondence> true_correspondences(const Puppet& p, const TruthFrame& f, int per_layer,
+                                                 std::uint64_t seed) {
+  std::vector<Correspondence> out;
+  std::mt19937_64 rng(seed);
+  for (int l = 0; l < p.layer_count(); ++l)
+    for (int k = 0, n = 0; k < 200000 && n < per_layer; ++k) {
+      const int x = static_cast<int>(rng() % static_cast<std::uint64_t>(f.alpha.width));
+      const int y = static_cast<int>(rng() % static_cast<std::uint64_t>(f.alpha.height));
+      if (f.validity(l, x, y) != TruthValidity::visible) continue;
+      out.push_back({l, Vec2d(x, y), Vec2d(f.location[l](x, y, 0), f.location[l](x, y, 1)), 1.0});
+      ++n;
+    }
+  return out;
+}
+}  // namespace
+
+TEST_CASE("colour + ARAP + joints recover a bent deformable character to sub-pixel accuracy") {
+  const GeneratedCharacter gc = make_character(CharacterKind::deformable, 4);
+  const Puppet puppet = gc.built_puppet();
+  std::mt19937_64 rng(21);
+  for (int trial = 0; trial < 2; ++trial) {
+    const Pose truth = random_pose(gc.truth, rng, up_to_30_degrees());
+    const TruthFrame f = render_truth(gc.truth, truth, &puppet);
+    const ColorTarget target = make_color_target(f.rgb, f.alpha, 4);
+    const Error2 start = visible_error(puppet, Pose::reference(puppet), f);
+    DenseRegistrationReport rep;
+    const Pose fit = register_dense(puppet, Pose::reference(puppet), target, {}, {}, {}, &rep);
+    const Error2 e = visible_error(puppet, fit, f);
+    MESSAGE("deformable trial " << trial << ": start " << start.mean << " px, fitted " << e.mean << " px (max "
+                                << e.max << "), " << rep.seconds << " s");
+    CHECK(start.mean > 3.0);  // the target is really away from the start
+    CHECK(e.mean < 0.5);
+    CHECK(e.max < 3.0);
+  }
+}
+
+TEST_CASE("with correspondences, articulated and mixed characters are recovered to sub-pixel accuracy") {
+  for (CharacterKind kind : {CharacterKind::articulated, CharacterKind::mixed}) {
+    const GeneratedCharacter gc = make_character(kind, 4);
+    const Puppet puppet = gc.built_puppet();
+    std::mt19937_64 rng(21);
+    for (int trial = 0; trial < 2; ++trial) {
+      const Pose truth = random_pose(gc.truth, rng, up_to_30_degrees());
+      const TruthFrame f = render_truth(gc.truth, truth, &puppet);
+      const ColorTarget target = make_color_target(f.rgb, f.alpha, 4);
+      const std::vector<Correspondence> corrs = true_correspondences(puppet, f, 20, 5 + trial);
+      DenseRegistrationReport rep;
+      const Pose fit = register_dense(puppet, Pose::reference(puppet), target, corrs, {}, {}, &rep);
+      const Error2 e = visible_error(puppet, fit, f);
+      MESSAGE(std::string(to_string(kind)) << " trial " << trial << ": fitted " << e.mean << " px (max " << e.max << "), "
+                              << rep.seconds << " s");
+      CHECK(e.mean < 0.2);
+      CHECK(e.max < 2.5);
+    }
+  }
+}
+
+TEST_CASE("turn_layer turns a layer's skinned shape about a point") {
+  const GeneratedCharacter gc = make_character(CharacterKind::mixed, 2);
+  const Puppet puppet = gc.built_puppet();
+  for (const Layer& l : puppet.layers) {
+    Eigen::VectorXd p = Eigen::VectorXd::Random(l.parameter_count()) * 0.3;
+    const Eigen::VectorXd before = p;
+    const Vec2d c(100, 150);
+    turn_layer(l, 0.4, c, p.data());
+    Eigen::Matrix<double, Eigen::Dynamic, 2> V0, V1;
+    skin_vertices<double>(l, before.data(), V0);
+    skin_vertices<double>(l, p.data(), V1);
+    for (int v = 0; v < V0.rows(); ++v) {
+      const Vec2d want = rotate<double>(0.4, Vec2d(V0.row(v).transpose()) - c) + c;
+      CHECK((Vec2d(V1.row(v).transpose()) - want).norm() < 1e-9);
+    }
+  }
+}
