@@ -12,6 +12,7 @@
 /// local angles (after the global scale for scaled points).
 #include <Eigen/Core>
 #include <array>
+#include <type_traits>
 #include <memory>
 #include <utility>
 #include <vector>
@@ -21,6 +22,17 @@
 #include "skinned_point.hpp"
 
 namespace lpuppet {
+
+/// How many of a point's (x, y, angle) an element reads: `Element::kPointValues`
+/// (2: position only) or, by default, 3.
+template <class Element, class = void>
+struct PointValues { static constexpr int value = 3; };
+template <class Element>
+struct PointValues<Element, std::void_t<decltype(Element::kPointValues)>> {
+  static constexpr int value = Element::kPointValues;
+};
+template <class Element>
+constexpr int point_values() { return PointValues<Element>::value; }
 
 /// What a cost needs of each parameter block: the layer's handles.
 struct LayerBlock {
@@ -129,19 +141,39 @@ class BatchedPointCost : public CostFunction {
   }
 
   bool evaluate(double const* const* parameters, double* residuals, double** jacobians) const override {
-    using Jet = Dual<double, 3>;
+    // Elements that ignore the angle are differentiated in (x, y) only.
+    constexpr int NV = point_values<Element>();
+    using Jet = Dual<double, NV>;
     const double s = with_scale_ ? parameters[1][0] : 1.0;
     const int n = block_sizes_[0];
+    const int nh = static_cast<int>(handles_->size());
+    const double* params = parameters[0];
     double* J = jacobians ? jacobians[0] : nullptr;
     double* Js = jacobians && with_scale_ ? jacobians[1] : nullptr;
     if (J) std::fill(J, J + num_residuals_ * n, 0.0);
-    Eigen::MatrixXd dq(3, n);
+    // Per handle, once a batch: R(θ_i) and dR/dθ_i by a one-variable dual.
+    std::vector<Rot> rot(static_cast<std::size_t>(nh));
+    for (int i = 0; i < nh; ++i) {
+      using std::cos;
+      using std::sin;
+      const Dual<double, 1> th = Dual<double, 1>::variable(params[3 * i], 0);
+      const Dual<double, 1> c = cos(th), sn = sin(th);
+      rot[i] = {c.a, sn.a, c.v[0], sn.v[0]};
+    }
     for (std::size_t k = 0; k < points_.size(); ++k) {
       const SkinnedPoint& p = points_[k];
       double* r = residuals + NumResiduals * k;
-      Eigen::Vector3d v;
-      if (J) v = skinned_pose_jacobian(p, *handles_, parameters[0], dq);
-      else v = skinned_pose<double>(p, *handles_, parameters[0]);
+      // P = Σ w_i (R_i (x − h_i) + h_i + t_i), a = Σ w_i θ_i, and their derivatives.
+      double v[3] = {0, 0, 0};
+      for (std::size_t m = 0; m < p.handles.size(); ++m) {
+        const int i = p.handles[m];
+        const double w = p.weights[m];
+        const Vec2d d = p.rest - (*handles_)[i];
+        const Rot& R = rot[i];
+        v[0] += w * (R.c * d.x() - R.s * d.y() + (*handles_)[i].x() + params[3 * i + 1]);
+        v[1] += w * (R.s * d.x() + R.c * d.y() + (*handles_)[i].y() + params[3 * i + 2]);
+        v[2] += w * params[3 * i];
+      }
       const double ps = p.scaled ? s : 1.0;
       const double q[3] = {p.scaled ? centre_.x() + s * (v[0] - centre_.x()) : v[0],
                            p.scaled ? centre_.y() + s * (v[1] - centre_.y()) : v[1], v[2]};
@@ -149,16 +181,27 @@ class BatchedPointCost : public CostFunction {
         if (!elements_[k](q, r)) return false;
         continue;
       }
-      const Jet qj[3] = {Jet::variable(q[0], 0), Jet::variable(q[1], 1), Jet::variable(q[2], 2)};
+      Jet qj[3];
+      for (int c = 0; c < 3; ++c) qj[c] = c < NV ? Jet::variable(q[c], c) : Jet(q[c]);
       Jet rj[NumResiduals];
       if (!elements_[k](qj, rj)) return false;
       for (int i = 0; i < NumResiduals; ++i) {
         r[i] = rj[i].a;
+        const double gx = rj[i].v[0] * ps, gy = rj[i].v[1] * ps;
+        double ga = 0.0;
+        if constexpr (NV > 2) ga = rj[i].v[2];
         if (J) {
           double* row = J + (NumResiduals * k + i) * n;
-          for (int h : p.handles)
-            for (int c = 3 * h; c < 3 * h + 3; ++c)
-              row[c] = rj[i].v[0] * ps * dq(0, c) + rj[i].v[1] * ps * dq(1, c) + rj[i].v[2] * dq(2, c);
+          for (std::size_t m = 0; m < p.handles.size(); ++m) {
+            const int h = p.handles[m];
+            const double w = p.weights[m];
+            const Vec2d d = p.rest - (*handles_)[h];
+            const Rot& R = rot[h];
+            // ∂P/∂θ_h = w (dR/dθ) (x − h), ∂P/∂t_h = w I, ∂a/∂θ_h = w
+            row[3 * h] += w * (gx * (R.dc * d.x() - R.ds * d.y()) + gy * (R.ds * d.x() + R.dc * d.y()) + ga);
+            row[3 * h + 1] += w * gx;
+            row[3 * h + 2] += w * gy;
+          }
         }
         if (Js)
           Js[NumResiduals * k + i] =
@@ -169,6 +212,9 @@ class BatchedPointCost : public CostFunction {
   }
 
  private:
+  struct Rot {
+    double c, s, dc, ds;  ///< cos θ, sin θ and their derivatives
+  };
   std::vector<Element> elements_;
   std::vector<SkinnedPoint> points_;
   const std::vector<Vec2d>* handles_;

@@ -51,6 +51,7 @@ inline ColorTarget make_color_target(const ImageF& rgb, const Mask& mask, int le
 
 /// Element: one scaled point → four residuals (the colour difference, the mask penalty).
 struct ColorElement {
+  static constexpr int kPointValues = 2;  ///< reads (x, y), not the angle
   const ImageF* rgb = nullptr;
   const ImageF* mask = nullptr;
   std::array<float, 3> colour{};  ///< I_l(x)

@@ -24,6 +24,7 @@ struct Correspondence {
 
 /// Element: one scaled point → two residuals √w (P − target).
 struct CorrespondenceElement {
+  static constexpr int kPointValues = 2;  ///< reads (x, y), not the angle
   Vec2d target = Vec2d::Zero();
   double sqrt_weight = 1.0;
   template <class T>
