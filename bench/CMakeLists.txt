@@ -9,6 +9,10 @@ function(lpuppet_bench name)
 endfunction()
 
 lpuppet_bench(bench_model bench_model.cpp)
+lpuppet_bench(bench_segment bench_segment.cpp)
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench_match.cpp)
+  lpuppet_bench(bench_match bench_match.cpp)
+endif()
 
 if(Ceres_FOUND)
   lpuppet_bench(bench_solver bench_solver.cpp)

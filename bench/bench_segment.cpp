@@ -111,10 +111,6 @@ std::vector<PairwiseTerm> neighbourhood(const Frame& f, double radius, double w_
 
 // ---------------------------------------------------------------- (1) max-flow
 
-struct FlowTiming {
-  double build = 0, cut = 0, flow = 0;
-};
-
 void bench_maxflow(int reps) {
   const Frame f = make_frame(2, 7);
   const std::vector<PairwiseTerm> edges = neighbourhood(f, 3.0, 7.0, 0.5, 1.0);

@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <string>
 #include <lpuppet/io/image_io.hpp>
 #include <lpuppet/synth/ground_truth.hpp>
@@ -17,7 +18,8 @@ namespace {
 
 std::string temp_path(const std::string& name) {
 #ifdef LPUPPET_TEST_TMP
-  return std::string(LPUPPET_TEST_TMP) + "_" + name;
+  std::filesystem::create_directories(LPUPPET_TEST_TMP);
+  return std::string(LPUPPET_TEST_TMP) + "/synth_" + name;
 #else
   return "/tmp/lpuppet_synth_" + name;
 #endif
