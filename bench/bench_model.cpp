@@ -96,7 +96,7 @@ int main(int argc, char** argv) {
               t_bbw * 1e3);
 
   // ---- rendering a 7-layer 300×400 puppet, rigid layers ------------------------
-  GeneratedCharacter gc = make_character(CharacterKind::articulated, 3);
+  GeneratedCharacter gc = make_character(CharacterKind::articulated, 4);  // 8 layers
   Puppet puppet = gc.built_puppet();
   while (puppet.layer_count() > 7) puppet.layers.pop_back();
   std::mt19937_64 rng(9);
@@ -108,7 +108,8 @@ int main(int argc, char** argv) {
   bool all_rigid = true;
   for (const Layer& l : puppet.layers) all_rigid = all_rigid && l.handle_count() == 1;
   Rendering r;
-  const double t_ours = bench::median_seconds(reps * 4, [&] { r = render(puppet, pose); });
+  const double t_ours = bench::median_seconds(reps * 4, [&] { render_into(puppet, pose, r); });
+  const double t_fresh = bench::median_seconds(reps * 4, [&] { r = render(puppet, pose); });
   std::vector<cv::Mat> rgba, affine;
   for (int l : puppet.back_to_front()) {
     const Layer& L = puppet.layers[l];
@@ -128,8 +129,8 @@ int main(int argc, char** argv) {
   int faces = 0;
   for (const Layer& l : puppet.layers) faces += l.mesh.face_count();
   std::printf("| rendering a %d-layer 300×400 puppet (colour, alpha, layer, inverse map) | %d faces | %.2f | OpenCV "
-              "warpAffine + compositing (colour only%s): %.2f ms, ratio ours/OpenCV %.2f; aim < 2 ms |\n",
+              "warpAffine + compositing (colour only%s): %.2f ms, ratio ours/OpenCV %.2f; aim < 2 ms; with fresh buffers each time %.2f ms |\n",
               puppet.layer_count(), faces, t_ours * 1e3, all_rigid ? "" : ", first handle of each layer", t_cv * 1e3,
-              t_ours / t_cv);
+              t_ours / t_cv, t_fresh * 1e3);
   return 0;
 }

@@ -22,6 +22,10 @@ struct Rendering {
   Mask alpha;          ///< W by H, composite coverage 0..255
   LabelImage layer;    ///< W by H, front-most layer opaque (alpha >= 128) at the pixel, -1 for none
   ImageF reference;    ///< W by H by 2, reference point of `layer` at the pixel (NaN where none)
+
+  // Scratch reused by render_into (fresh pages cost more than the rendering itself).
+  std::vector<float> coverage_scratch;
+  std::vector<int> stamp_scratch;
 };
 
 struct RenderOptions {
@@ -59,18 +63,31 @@ void rasterize_triangle(const Vec2d& a, const Vec2d& b, const Vec2d& c, int widt
 
 }  // namespace detail
 
-/// Renders posed vertices (one #V by 2 matrix per layer, output pixels).
-inline Rendering render_vertices(const Puppet& puppet, const std::vector<Eigen::MatrixX2d>& posed,
+namespace detail {
+template <class P>
+void reset_image(Image<P>& img, int w, int h, int c, P v) {
+  if (img.width != w || img.height != h || img.channels != c) {
+    img = Image<P>(w, h, c, v);
+  } else {
+    std::fill(img.data.begin(), img.data.end(), v);
+  }
+}
+}  // namespace detail
+
+/// Renders posed vertices (one #V by 2 matrix per layer, output pixels) into
+/// `out`, reusing its buffers when the size is unchanged.
+inline void render_vertices_into(const Puppet& puppet, const std::vector<Eigen::MatrixX2d>& posed, Rendering& out,
                                  const RenderOptions& options = {}) {
   const int W = options.width > 0 ? options.width : puppet.width;
   const int H = options.height > 0 ? options.height : puppet.height;
-  Rendering out;
-  out.color = ImageF(W, H, 3, 0.f);
-  out.alpha = Mask(W, H, 1, 0);
-  out.layer = LabelImage(W, H, 1, -1);
-  out.reference = ImageF(W, H, 2, std::numeric_limits<float>::quiet_NaN());
-  std::vector<float> coverage(static_cast<std::size_t>(W) * H, 0.f);
-  std::vector<int> stamp(static_cast<std::size_t>(W) * H, -1);  // first triangle per pixel per layer
+  detail::reset_image(out.color, W, H, 3, 0.f);
+  detail::reset_image<std::uint8_t>(out.alpha, W, H, 1, 0);
+  detail::reset_image(out.layer, W, H, 1, -1);
+  detail::reset_image(out.reference, W, H, 2, std::numeric_limits<float>::quiet_NaN());
+  std::vector<float>& coverage = out.coverage_scratch;
+  std::vector<int>& stamp = out.stamp_scratch;  // first triangle per pixel per layer
+  coverage.assign(static_cast<std::size_t>(W) * H, 0.f);
+  stamp.assign(static_cast<std::size_t>(W) * H, -1);
   for (int l : puppet.back_to_front()) {
     const Layer& layer = puppet.layers[l];
     const Eigen::MatrixX2d& P = posed[l];
@@ -109,6 +126,13 @@ inline Rendering render_vertices(const Puppet& puppet, const std::vector<Eigen::
   }
   for (std::size_t i = 0; i < coverage.size(); ++i)
     out.alpha.data[i] = static_cast<std::uint8_t>(std::lround(std::clamp(coverage[i], 0.f, 1.f) * 255.f));
+}
+
+/// Renders posed vertices (one #V by 2 matrix per layer, output pixels).
+inline Rendering render_vertices(const Puppet& puppet, const std::vector<Eigen::MatrixX2d>& posed,
+                                 const RenderOptions& options = {}) {
+  Rendering out;
+  render_vertices_into(puppet, posed, out, options);
   return out;
 }
 
@@ -116,6 +140,11 @@ inline Rendering render_vertices(const Puppet& puppet, const std::vector<Eigen::
 /// @param pose  must fit the puppet (Pose::fits)
 inline Rendering render(const Puppet& puppet, const Pose& pose, const RenderOptions& options = {}) {
   return render_vertices(puppet, posed_vertices(puppet, pose), options);
+}
+
+/// The same into an existing rendering, reusing its buffers.
+inline void render_into(const Puppet& puppet, const Pose& pose, Rendering& out, const RenderOptions& options = {}) {
+  render_vertices_into(puppet, posed_vertices(puppet, pose), out, options);
 }
 
 /// Composites the reference layers directly (no mesh): what the reference pose
