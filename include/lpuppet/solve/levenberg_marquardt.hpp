@@ -151,13 +151,17 @@ class NormalEquations {
       std::vector<Eigen::VectorXd>& gc = chunk_g_;
       Ac.resize(static_cast<std::size_t>(chunks));
       gc.resize(static_cast<std::size_t>(chunks));
+      chunk_J_.resize(static_cast<std::size_t>(chunks));
+      chunk_r_.resize(static_cast<std::size_t>(chunks));
       parallel_for_chunks(chunks, threads, [&](int c) {
         const int begin = static_cast<int>(static_cast<long long>(nblocks) * c / chunks);
         const int end = static_cast<int>(static_cast<long long>(nblocks) * (c + 1) / chunks);
         int rows = 0;
         for (int i = begin; i < end; ++i) rows += rbs[i].cost->num_residuals();
-        Eigen::MatrixXd Jc = Eigen::MatrixXd::Zero(rows, n_);
-        Eigen::VectorXd rc(rows);
+        Eigen::MatrixXd& Jc = chunk_J_[c];
+        Eigen::VectorXd& rc = chunk_r_[c];
+        Jc.setZero(rows, n_);
+        rc.resize(rows);
         int row = 0;
         for (int i = begin; i < end; ++i) {
           const auto& rb = rbs[i];
@@ -174,7 +178,7 @@ class NormalEquations {
         }
         Ac[c].setZero(n_, n_);
         Ac[c].selfadjointView<Eigen::Lower>().rankUpdate(Jc.transpose());
-        gc[c] = Jc.transpose() * rc;
+        gc[c].noalias() = Jc.transpose() * rc;
       });
       A_dense_ = Ac[0];
       g_ = gc[0];
@@ -231,12 +235,13 @@ class NormalEquations {
   bool solve(const Eigen::VectorXd& scale, const Eigen::VectorXd& lm, Eigen::VectorXd& delta) {
     const Eigen::VectorXd rhs = -(scale.array() * g_.array()).matrix();
     if (dense_) {
-      Eigen::MatrixXd M = A_dense_.selfadjointView<Eigen::Lower>();
+      Eigen::MatrixXd& M = dense_M_;
+      M = A_dense_.selfadjointView<Eigen::Lower>();
       M = scale.asDiagonal() * M * scale.asDiagonal();
       M.diagonal() += lm;
-      Eigen::LDLT<Eigen::MatrixXd> ldlt(M);
-      if (ldlt.info() != Eigen::Success) return false;
-      delta = scale.cwiseProduct(ldlt.solve(rhs));
+      dense_ldlt_.compute(M);
+      if (dense_ldlt_.info() != Eigen::Success) return false;
+      delta = scale.cwiseProduct(dense_ldlt_.solve(rhs));
     } else {
       Eigen::SparseMatrix<double> M = A_sparse_;
       for (int col = 0; col < n_; ++col)
@@ -271,8 +276,10 @@ class NormalEquations {
   std::vector<std::vector<int>> pair_start_;
   std::vector<int> diagonal_index_;
   Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>, Eigen::Lower> ldlt_;
-  std::vector<Eigen::MatrixXd> chunk_A_;
-  std::vector<Eigen::VectorXd> chunk_g_;
+  std::vector<Eigen::MatrixXd> chunk_A_, chunk_J_;
+  std::vector<Eigen::VectorXd> chunk_g_, chunk_r_;
+  Eigen::MatrixXd dense_M_;
+  Eigen::LDLT<Eigen::MatrixXd> dense_ldlt_;
   bool analysed_ = false;
   Eigen::VectorXd g_;
 };

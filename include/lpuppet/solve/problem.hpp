@@ -126,8 +126,10 @@ class Problem {
     if (jacobians) jacobians->resize(static_cast<std::size_t>(num_jacobian_values_));
     const int nblocks = static_cast<int>(residuals_.size());
     chunks = evaluation_chunks(chunks);
-    std::vector<double> chunk_cost(static_cast<std::size_t>(chunks), 0.0);
-    std::vector<char> chunk_ok(static_cast<std::size_t>(chunks), 1);
+    std::vector<double>& chunk_cost = chunk_cost_;
+    std::vector<char>& chunk_ok = chunk_ok_;
+    chunk_cost.assign(static_cast<std::size_t>(chunks), 0.0);
+    chunk_ok.assign(static_cast<std::size_t>(chunks), 1);
     parallel_for_chunks(chunks, threads, [&](int c) {
       const int begin = static_cast<int>(static_cast<long long>(nblocks) * c / chunks);
       const int end = static_cast<int>(static_cast<long long>(nblocks) * (c + 1) / chunks);
@@ -245,6 +247,9 @@ class Problem {
 
   std::vector<ParameterBlock> blocks_;
   std::vector<ResidualBlock> residuals_;
+  // Scratch of evaluate() (one evaluation of a problem at a time).
+  mutable std::vector<double> chunk_cost_;
+  mutable std::vector<char> chunk_ok_;
   std::map<const double*, int> index_;
   int num_residuals_ = 0;
   int num_jacobian_values_ = 0;
