@@ -38,6 +38,21 @@
 #include "energy/joint.hpp"
 #include "energy/skinned_point.hpp"
 
+// match: keypoints, descriptors, KD-tree matching and voting (SPEC §2.1)
+#include "match/descriptors.hpp"
+#include "match/keypoints.hpp"
+#include "match/nearest.hpp"
+#include "match/voting.hpp"
+
+// segment: max-flow, α-expansion, layer segmentation, soft masks (SPEC §2.3–2.4)
+#include "segment/alpha_expansion.hpp"
+#include "segment/layers.hpp"
+#include "segment/maxflow.hpp"
+#include "segment/soft_masks.hpp"
+
+// fit: registration of a puppet to a frame (SPEC §2)
+#include "fit/dense_registration.hpp"
+
 // io: puppet folders, images, poses (SPEC §6, §7)
 #include "io/image_io.hpp"
 #include "io/pose_io.hpp"
