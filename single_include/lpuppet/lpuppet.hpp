@@ -316,9 +316,11 @@ class Error : public std::runtime_error {
 // ---- end lpuppet/core/error.hpp ----
 // ---- begin lpuppet/core/filter.hpp ----
 /// @file filter.hpp
-/// Separable Gaussian blur of an image (all channels), border clamped.
+/// Gaussian blur of an image (all channels), border clamped.
 #include <algorithm>
 #include <vector>
+
+#include <opencv2/imgproc.hpp>
 
 // ---- begin lpuppet/core/image.hpp ----
 /// @file image.hpp
@@ -399,26 +401,12 @@ namespace lpuppet {
 /// @param sigma  standard deviation in pixels (≤ 0: a copy)
 inline ImageF gaussian_blur(const ImageF& in, double sigma) {
   if (sigma <= 0 || in.empty()) return in;
+  ImageF out(in.width, in.height, in.channels);
+  // OpenCV's separable filter on headers over our buffers (no copies); border replicated.
+  const cv::Mat src(in.height, in.width, CV_32FC(in.channels), const_cast<float*>(in.data.data()));
+  cv::Mat dst(out.height, out.width, CV_32FC(out.channels), out.data.data());
   const int r = std::max(1, static_cast<int>(std::ceil(3 * sigma)));
-  std::vector<float> k(2 * r + 1);
-  double sum = 0;
-  for (int i = -r; i <= r; ++i) sum += k[i + r] = static_cast<float>(std::exp(-0.5 * i * i / (sigma * sigma)));
-  for (float& v : k) v = static_cast<float>(v / sum);
-  ImageF tmp(in.width, in.height, in.channels), out(in.width, in.height, in.channels);
-  for (int y = 0; y < in.height; ++y)
-    for (int x = 0; x < in.width; ++x)
-      for (int c = 0; c < in.channels; ++c) {
-        float s = 0;
-        for (int i = -r; i <= r; ++i) s += k[i + r] * in(std::clamp(x + i, 0, in.width - 1), y, c);
-        tmp(x, y, c) = s;
-      }
-  for (int y = 0; y < in.height; ++y)
-    for (int x = 0; x < in.width; ++x)
-      for (int c = 0; c < in.channels; ++c) {
-        float s = 0;
-        for (int i = -r; i <= r; ++i) s += k[i + r] * tmp(x, std::clamp(y + i, 0, in.height - 1), c);
-        out(x, y, c) = s;
-      }
+  cv::GaussianBlur(src, dst, cv::Size(2 * r + 1, 2 * r + 1), sigma, sigma, cv::BORDER_REPLICATE);
   return out;
 }
 
@@ -747,7 +735,6 @@ inline Vec2d opaque_centroid(const Puppet& p) {
 /// (Douglas–Peucker), then Ruppert's Delaunay refinement of that PSLG:
 /// Bowyer–Watson insertion, encroached subsegments split (concentric shells
 /// around input vertices), circumcentres of bad or too-large triangles inserted.
-#include <opencv2/imgproc.hpp>
 
 #include <array>
 #include <deque>
@@ -2386,6 +2373,10 @@ struct Rendering {
   Mask alpha;          ///< W by H, composite coverage 0..255
   LabelImage layer;    ///< W by H, front-most layer opaque (alpha >= 128) at the pixel, -1 for none
   ImageF reference;    ///< W by H by 2, reference point of `layer` at the pixel (NaN where none)
+
+  // Scratch reused by render_into (fresh pages cost more than the rendering itself).
+  std::vector<float> coverage_scratch;
+  std::vector<int> stamp_scratch;
 };
 
 struct RenderOptions {
@@ -2423,18 +2414,31 @@ void rasterize_triangle(const Vec2d& a, const Vec2d& b, const Vec2d& c, int widt
 
 }  // namespace detail
 
-/// Renders posed vertices (one #V by 2 matrix per layer, output pixels).
-inline Rendering render_vertices(const Puppet& puppet, const std::vector<Eigen::MatrixX2d>& posed,
+namespace detail {
+template <class P>
+void reset_image(Image<P>& img, int w, int h, int c, P v) {
+  if (img.width != w || img.height != h || img.channels != c) {
+    img = Image<P>(w, h, c, v);
+  } else {
+    std::fill(img.data.begin(), img.data.end(), v);
+  }
+}
+}  // namespace detail
+
+/// Renders posed vertices (one #V by 2 matrix per layer, output pixels) into
+/// `out`, reusing its buffers when the size is unchanged.
+inline void render_vertices_into(const Puppet& puppet, const std::vector<Eigen::MatrixX2d>& posed, Rendering& out,
                                  const RenderOptions& options = {}) {
   const int W = options.width > 0 ? options.width : puppet.width;
   const int H = options.height > 0 ? options.height : puppet.height;
-  Rendering out;
-  out.color = ImageF(W, H, 3, 0.f);
-  out.alpha = Mask(W, H, 1, 0);
-  out.layer = LabelImage(W, H, 1, -1);
-  out.reference = ImageF(W, H, 2, std::numeric_limits<float>::quiet_NaN());
-  std::vector<float> coverage(static_cast<std::size_t>(W) * H, 0.f);
-  std::vector<int> stamp(static_cast<std::size_t>(W) * H, -1);  // first triangle per pixel per layer
+  detail::reset_image(out.color, W, H, 3, 0.f);
+  detail::reset_image<std::uint8_t>(out.alpha, W, H, 1, 0);
+  detail::reset_image(out.layer, W, H, 1, -1);
+  detail::reset_image(out.reference, W, H, 2, std::numeric_limits<float>::quiet_NaN());
+  std::vector<float>& coverage = out.coverage_scratch;
+  std::vector<int>& stamp = out.stamp_scratch;  // first triangle per pixel per layer
+  coverage.assign(static_cast<std::size_t>(W) * H, 0.f);
+  stamp.assign(static_cast<std::size_t>(W) * H, -1);
   for (int l : puppet.back_to_front()) {
     const Layer& layer = puppet.layers[l];
     const Eigen::MatrixX2d& P = posed[l];
@@ -2473,6 +2477,13 @@ inline Rendering render_vertices(const Puppet& puppet, const std::vector<Eigen::
   }
   for (std::size_t i = 0; i < coverage.size(); ++i)
     out.alpha.data[i] = static_cast<std::uint8_t>(std::lround(std::clamp(coverage[i], 0.f, 1.f) * 255.f));
+}
+
+/// Renders posed vertices (one #V by 2 matrix per layer, output pixels).
+inline Rendering render_vertices(const Puppet& puppet, const std::vector<Eigen::MatrixX2d>& posed,
+                                 const RenderOptions& options = {}) {
+  Rendering out;
+  render_vertices_into(puppet, posed, out, options);
   return out;
 }
 
@@ -2480,6 +2491,11 @@ inline Rendering render_vertices(const Puppet& puppet, const std::vector<Eigen::
 /// @param pose  must fit the puppet (Pose::fits)
 inline Rendering render(const Puppet& puppet, const Pose& pose, const RenderOptions& options = {}) {
   return render_vertices(puppet, posed_vertices(puppet, pose), options);
+}
+
+/// The same into an existing rendering, reusing its buffers.
+inline void render_into(const Puppet& puppet, const Pose& pose, Rendering& out, const RenderOptions& options = {}) {
+  render_vertices_into(puppet, posed_vertices(puppet, pose), out, options);
 }
 
 /// Composites the reference layers directly (no mesh): what the reference pose
@@ -2850,8 +2866,10 @@ class Problem {
     if (jacobians) jacobians->resize(static_cast<std::size_t>(num_jacobian_values_));
     const int nblocks = static_cast<int>(residuals_.size());
     chunks = evaluation_chunks(chunks);
-    std::vector<double> chunk_cost(static_cast<std::size_t>(chunks), 0.0);
-    std::vector<char> chunk_ok(static_cast<std::size_t>(chunks), 1);
+    std::vector<double>& chunk_cost = chunk_cost_;
+    std::vector<char>& chunk_ok = chunk_ok_;
+    chunk_cost.assign(static_cast<std::size_t>(chunks), 0.0);
+    chunk_ok.assign(static_cast<std::size_t>(chunks), 1);
     parallel_for_chunks(chunks, threads, [&](int c) {
       const int begin = static_cast<int>(static_cast<long long>(nblocks) * c / chunks);
       const int end = static_cast<int>(static_cast<long long>(nblocks) * (c + 1) / chunks);
@@ -2969,6 +2987,9 @@ class Problem {
 
   std::vector<ParameterBlock> blocks_;
   std::vector<ResidualBlock> residuals_;
+  // Scratch of evaluate() (one evaluation of a problem at a time).
+  mutable std::vector<double> chunk_cost_;
+  mutable std::vector<char> chunk_ok_;
   std::map<const double*, int> index_;
   int num_residuals_ = 0;
   int num_jacobian_values_ = 0;
@@ -3108,13 +3129,17 @@ class NormalEquations {
       std::vector<Eigen::VectorXd>& gc = chunk_g_;
       Ac.resize(static_cast<std::size_t>(chunks));
       gc.resize(static_cast<std::size_t>(chunks));
+      chunk_J_.resize(static_cast<std::size_t>(chunks));
+      chunk_r_.resize(static_cast<std::size_t>(chunks));
       parallel_for_chunks(chunks, threads, [&](int c) {
         const int begin = static_cast<int>(static_cast<long long>(nblocks) * c / chunks);
         const int end = static_cast<int>(static_cast<long long>(nblocks) * (c + 1) / chunks);
         int rows = 0;
         for (int i = begin; i < end; ++i) rows += rbs[i].cost->num_residuals();
-        Eigen::MatrixXd Jc = Eigen::MatrixXd::Zero(rows, n_);
-        Eigen::VectorXd rc(rows);
+        Eigen::MatrixXd& Jc = chunk_J_[c];
+        Eigen::VectorXd& rc = chunk_r_[c];
+        Jc.setZero(rows, n_);
+        rc.resize(rows);
         int row = 0;
         for (int i = begin; i < end; ++i) {
           const auto& rb = rbs[i];
@@ -3131,7 +3156,7 @@ class NormalEquations {
         }
         Ac[c].setZero(n_, n_);
         Ac[c].selfadjointView<Eigen::Lower>().rankUpdate(Jc.transpose());
-        gc[c] = Jc.transpose() * rc;
+        gc[c].noalias() = Jc.transpose() * rc;
       });
       A_dense_ = Ac[0];
       g_ = gc[0];
@@ -3188,12 +3213,13 @@ class NormalEquations {
   bool solve(const Eigen::VectorXd& scale, const Eigen::VectorXd& lm, Eigen::VectorXd& delta) {
     const Eigen::VectorXd rhs = -(scale.array() * g_.array()).matrix();
     if (dense_) {
-      Eigen::MatrixXd M = A_dense_.selfadjointView<Eigen::Lower>();
+      Eigen::MatrixXd& M = dense_M_;
+      M = A_dense_.selfadjointView<Eigen::Lower>();
       M = scale.asDiagonal() * M * scale.asDiagonal();
       M.diagonal() += lm;
-      Eigen::LDLT<Eigen::MatrixXd> ldlt(M);
-      if (ldlt.info() != Eigen::Success) return false;
-      delta = scale.cwiseProduct(ldlt.solve(rhs));
+      dense_ldlt_.compute(M);
+      if (dense_ldlt_.info() != Eigen::Success) return false;
+      delta = scale.cwiseProduct(dense_ldlt_.solve(rhs));
     } else {
       Eigen::SparseMatrix<double> M = A_sparse_;
       for (int col = 0; col < n_; ++col)
@@ -3228,8 +3254,10 @@ class NormalEquations {
   std::vector<std::vector<int>> pair_start_;
   std::vector<int> diagonal_index_;
   Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>, Eigen::Lower> ldlt_;
-  std::vector<Eigen::MatrixXd> chunk_A_;
-  std::vector<Eigen::VectorXd> chunk_g_;
+  std::vector<Eigen::MatrixXd> chunk_A_, chunk_J_;
+  std::vector<Eigen::VectorXd> chunk_g_, chunk_r_;
+  Eigen::MatrixXd dense_M_;
+  Eigen::LDLT<Eigen::MatrixXd> dense_ldlt_;
   bool analysed_ = false;
   Eigen::VectorXd g_;
 };
@@ -3515,6 +3543,17 @@ inline Eigen::Vector3d skinned_pose_jacobian(const SkinnedPoint& p, const std::v
 
 namespace lpuppet {
 
+/// How many of a point's (x, y, angle) an element reads: `Element::kPointValues`
+/// (2: position only) or, by default, 3.
+template <class Element, class = void>
+struct PointValues { static constexpr int value = 3; };
+template <class Element>
+struct PointValues<Element, std::void_t<decltype(Element::kPointValues)>> {
+  static constexpr int value = Element::kPointValues;
+};
+template <class Element>
+constexpr int point_values() { return PointValues<Element>::value; }
+
 /// What a cost needs of each parameter block: the layer's handles.
 struct LayerBlock {
   const std::vector<Vec2d>* handles = nullptr;
@@ -3602,6 +3641,103 @@ class ChainedCost : public CostFunction {
   Element element_;
   std::array<SkinnedPoint, NumPoints> points_;
   std::vector<LayerBlock> layers_;
+  bool with_scale_;
+  Vec2d centre_;
+};
+
+/// Many single-point elements of one layer in one residual block (the colour
+/// term has one a pixel): the per-block overhead of the solver is paid once a
+/// batch. Parameter blocks: the layer, then the scale if `with_scale`.
+template <class Element, int NumResiduals>
+class BatchedPointCost : public CostFunction {
+ public:
+  BatchedPointCost(std::vector<Element> elements, std::vector<SkinnedPoint> points, const std::vector<Vec2d>* handles,
+                   bool with_scale = false, Vec2d centre = Vec2d::Zero())
+      : elements_(std::move(elements)), points_(std::move(points)), handles_(handles), with_scale_(with_scale),
+        centre_(centre) {
+    num_residuals_ = NumResiduals * static_cast<int>(points_.size());
+    block_sizes_ = {3 * static_cast<int>(handles_->size())};
+    if (with_scale_) block_sizes_.push_back(1);
+  }
+
+  bool evaluate(double const* const* parameters, double* residuals, double** jacobians) const override {
+    // Elements that ignore the angle are differentiated in (x, y) only.
+    constexpr int NV = point_values<Element>();
+    using Jet = Dual<double, NV>;
+    const double s = with_scale_ ? parameters[1][0] : 1.0;
+    const int n = block_sizes_[0];
+    const int nh = static_cast<int>(handles_->size());
+    const double* params = parameters[0];
+    double* J = jacobians ? jacobians[0] : nullptr;
+    double* Js = jacobians && with_scale_ ? jacobians[1] : nullptr;
+    if (J) std::fill(J, J + num_residuals_ * n, 0.0);
+    // Per handle, once a batch: R(θ_i) and dR/dθ_i by a one-variable dual.
+    std::vector<Rot> rot(static_cast<std::size_t>(nh));
+    for (int i = 0; i < nh; ++i) {
+      using std::cos;
+      using std::sin;
+      const Dual<double, 1> th = Dual<double, 1>::variable(params[3 * i], 0);
+      const Dual<double, 1> c = cos(th), sn = sin(th);
+      rot[i] = {c.a, sn.a, c.v[0], sn.v[0]};
+    }
+    for (std::size_t k = 0; k < points_.size(); ++k) {
+      const SkinnedPoint& p = points_[k];
+      double* r = residuals + NumResiduals * k;
+      // P = Σ w_i (R_i (x − h_i) + h_i + t_i), a = Σ w_i θ_i, and their derivatives.
+      double v[3] = {0, 0, 0};
+      for (std::size_t m = 0; m < p.handles.size(); ++m) {
+        const int i = p.handles[m];
+        const double w = p.weights[m];
+        const Vec2d d = p.rest - (*handles_)[i];
+        const Rot& R = rot[i];
+        v[0] += w * (R.c * d.x() - R.s * d.y() + (*handles_)[i].x() + params[3 * i + 1]);
+        v[1] += w * (R.s * d.x() + R.c * d.y() + (*handles_)[i].y() + params[3 * i + 2]);
+        v[2] += w * params[3 * i];
+      }
+      const double ps = p.scaled ? s : 1.0;
+      const double q[3] = {p.scaled ? centre_.x() + s * (v[0] - centre_.x()) : v[0],
+                           p.scaled ? centre_.y() + s * (v[1] - centre_.y()) : v[1], v[2]};
+      if (!J && !Js) {
+        if (!elements_[k](q, r)) return false;
+        continue;
+      }
+      Jet qj[3];
+      for (int c = 0; c < 3; ++c) qj[c] = c < NV ? Jet::variable(q[c], c) : Jet(q[c]);
+      Jet rj[NumResiduals];
+      if (!elements_[k](qj, rj)) return false;
+      for (int i = 0; i < NumResiduals; ++i) {
+        r[i] = rj[i].a;
+        const double gx = rj[i].v[0] * ps, gy = rj[i].v[1] * ps;
+        double ga = 0.0;
+        if constexpr (NV > 2) ga = rj[i].v[2];
+        if (J) {
+          double* row = J + (NumResiduals * k + i) * n;
+          for (std::size_t m = 0; m < p.handles.size(); ++m) {
+            const int h = p.handles[m];
+            const double w = p.weights[m];
+            const Vec2d d = p.rest - (*handles_)[h];
+            const Rot& R = rot[h];
+            // ∂P/∂θ_h = w (dR/dθ) (x − h), ∂P/∂t_h = w I, ∂a/∂θ_h = w
+            row[3 * h] += w * (gx * (R.dc * d.x() - R.ds * d.y()) + gy * (R.ds * d.x() + R.dc * d.y()) + ga);
+            row[3 * h + 1] += w * gx;
+            row[3 * h + 2] += w * gy;
+          }
+        }
+        if (Js)
+          Js[NumResiduals * k + i] =
+              p.scaled ? rj[i].v[0] * (v[0] - centre_.x()) + rj[i].v[1] * (v[1] - centre_.y()) : 0.0;
+      }
+    }
+    return true;
+  }
+
+ private:
+  struct Rot {
+    double c, s, dc, ds;  ///< cos θ, sin θ and their derivatives
+  };
+  std::vector<Element> elements_;
+  std::vector<SkinnedPoint> points_;
+  const std::vector<Vec2d>* handles_;
   bool with_scale_;
   Vec2d centre_;
 };
@@ -3794,6 +3930,7 @@ inline ColorTarget make_color_target(const ImageF& rgb, const Mask& mask, int le
 
 /// Element: one scaled point → four residuals (the colour difference, the mask penalty).
 struct ColorElement {
+  static constexpr int kPointValues = 2;  ///< reads (x, y), not the angle
   const ImageF* rgb = nullptr;
   const ImageF* mask = nullptr;
   std::array<float, 3> colour{};  ///< I_l(x)
@@ -3865,31 +4002,92 @@ inline double color_energy(const Puppet& puppet, const Pose& pose, int l, const 
   return sum / static_cast<double>(pixels.size());
 }
 
-/// Adds τ_color E_color of layer l over `pixels` (reference pixel centres).
-/// @param scale  the global scale's parameter block (1 value), or null to keep s = 1
-/// @param level  which blurred level of the target to sample
-inline void add_color_residuals(Problem& problem, const Puppet& puppet, int l, const MeshLocator& locator,
-                                double* params, double* scale, const std::vector<Vec2d>& pixels,
-                                const ColorTarget& target, double tau, int level = 0) {
-  if (pixels.empty()) return;
+/// The colour term's points of one layer: its skinned reference pixels and
+/// their colours I_l(x), computed once and reused across levels and trials.
+struct LayerColorPoints {
+  int layer = 0;
+  std::vector<SkinnedPoint> points;
+  std::vector<std::array<float, 3>> colours;
+};
+
+inline LayerColorPoints color_points(const Puppet& puppet, int l, const MeshLocator& locator,
+                                     const std::vector<Vec2d>& pixels) {
+  LayerColorPoints out;
+  out.layer = l;
   const Layer& layer = puppet.layers[l];
-  const std::vector<LayerBlock> blocks = {LayerBlock{&layer.handles}};
-  const double sw = std::sqrt(2.0 * tau / static_cast<double>(pixels.size()));
+  out.points.reserve(pixels.size());
+  out.colours.reserve(pixels.size());
   for (const Vec2d& x : pixels) {
-    ColorElement e;
-    e.rgb = &target.rgb[level];
-    e.mask = &target.mask[level];
+    out.points.push_back(make_skinned_point(layer, locator, x));
     const int xi = static_cast<int>(std::lround(x.x())), yi = static_cast<int>(std::lround(x.y()));
     const float* c = layer.texture.pixel(xi, yi);
-    e.colour = {c[0], c[1], c[2]};
-    e.sqrt_weight = sw;
-    std::array<SkinnedPoint, 1> pts = {make_skinned_point(layer, locator, x)};
-    auto cost = std::make_shared<ChainedCost<ColorElement, 1, 4>>(e, pts, blocks, scale != nullptr, puppet.centroid);
+    out.colours.push_back({c[0], c[1], c[2]});
+  }
+  return out;
+}
+
+/// The solver's cost of τ_color E_color (½ Σ r², the least-squares form) at a
+/// layer's parameters and scale, without building a problem.
+inline double color_cost(const Puppet& puppet, const LayerColorPoints& cp, const double* params, double scale,
+                         const ColorTarget& target, double tau, int level = 0) {
+  if (cp.points.empty()) return 0.0;
+  const Layer& layer = puppet.layers[cp.layer];
+  ColorElement e;
+  e.rgb = &target.rgb[level];
+  e.mask = &target.mask[level];
+  e.sqrt_weight = std::sqrt(2.0 * tau / static_cast<double>(cp.points.size()));
+  double sum = 0;
+  for (std::size_t k = 0; k < cp.points.size(); ++k) {
+    const Eigen::Vector3d v = skinned_pose<double>(cp.points[k], layer.handles, params);
+    const double q[3] = {puppet.centroid.x() + scale * (v[0] - puppet.centroid.x()),
+                         puppet.centroid.y() + scale * (v[1] - puppet.centroid.y()), v[2]};
+    e.colour = cp.colours[k];
+    double r[4];
+    e(q, r);
+    sum += r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3];
+  }
+  return 0.5 * sum;
+}
+
+/// Adds τ_color E_color of a layer over its colour points, in batches of
+/// `batch` pixels a residual block.
+/// @param scale  the global scale's parameter block (1 value), or null to keep s = 1
+/// @param level  which blurred level of the target to sample
+inline void add_color_residuals(Problem& problem, const Puppet& puppet, const LayerColorPoints& cp, double* params,
+                                double* scale, const ColorTarget& target, double tau, int level = 0,
+                                int batch = 64) {
+  if (cp.points.empty()) return;
+  const Layer& layer = puppet.layers[cp.layer];
+  const double sw = std::sqrt(2.0 * tau / static_cast<double>(cp.points.size()));
+  using Cost = BatchedPointCost<ColorElement, 4>;
+  for (std::size_t begin = 0; begin < cp.points.size(); begin += static_cast<std::size_t>(batch)) {
+    const std::size_t end = std::min(cp.points.size(), begin + static_cast<std::size_t>(batch));
+    std::vector<ColorElement> elements;
+    elements.reserve(end - begin);
+    for (std::size_t k = begin; k < end; ++k) {
+      ColorElement e;
+      e.rgb = &target.rgb[level];
+      e.mask = &target.mask[level];
+      e.colour = cp.colours[k];
+      e.sqrt_weight = sw;
+      elements.push_back(e);
+    }
+    std::vector<SkinnedPoint> pts(cp.points.begin() + static_cast<std::ptrdiff_t>(begin),
+                                  cp.points.begin() + static_cast<std::ptrdiff_t>(end));
+    auto cost = std::make_shared<Cost>(std::move(elements), std::move(pts), &layer.handles, scale != nullptr,
+                                       puppet.centroid);
     if (scale)
       problem.add_residual_block(cost, nullptr, params, scale);
     else
       problem.add_residual_block(cost, nullptr, params);
   }
+}
+
+/// Adds τ_color E_color of layer l over `pixels` (reference pixel centres).
+inline void add_color_residuals(Problem& problem, const Puppet& puppet, int l, const MeshLocator& locator,
+                                double* params, double* scale, const std::vector<Vec2d>& pixels,
+                                const ColorTarget& target, double tau, int level = 0) {
+  add_color_residuals(problem, puppet, color_points(puppet, l, locator, pixels), params, scale, target, tau, level);
 }
 
 }  // namespace lpuppet
@@ -3913,6 +4111,7 @@ struct Correspondence {
 
 /// Element: one scaled point → two residuals √w (P − target).
 struct CorrespondenceElement {
+  static constexpr int kPointValues = 2;  ///< reads (x, y), not the angle
   Vec2d target = Vec2d::Zero();
   double sqrt_weight = 1.0;
   template <class T>
@@ -4063,6 +4262,4114 @@ inline void add_joint_residuals(Problem& problem, const Puppet& puppet, int chil
 }  // namespace lpuppet
 // ---- end lpuppet/energy/joint.hpp ----
 
+// match: keypoints, descriptors, KD-tree matching and voting (SPEC §2.1)
+// ---- begin lpuppet/match/descriptors.hpp ----
+/// @file descriptors.hpp
+/// Keypoint descriptors of the sparse correspondence stage (SPEC §2.1, paper
+/// §4.1), one row per keypoint, concatenated in this order:
+///
+/// | columns   | part | size |
+/// |---|---|---|
+/// | 0–95      | colour histogram in a disc of radius 0.04 D, 32 bins × R, G, B (rotation invariant) | 96 |
+/// | 96–223    | SIFT (OpenCV `cv::SIFT`), oriented by the keypoint's angle (rotation invariant) | 128 |
+/// | 224–295   | shape context of edge points, 6 log-spaced rings from 0.01 D to 0.12 D × 12 angles; per ring the magnitudes of the 12-point DFT over the angles (rotation invariant) | 72 |
+/// | 296–297   | offset from the character's centre of mass, in units of D | 2 |
+///
+/// then normalised per column to zero mean and unit variance over all images
+/// of an analysis (normalize_jointly).
+
+#include <opencv2/core.hpp>
+#include <opencv2/features2d.hpp>
+
+// ---- begin lpuppet/match/keypoints.hpp ----
+/// @file keypoints.hpp
+/// Keypoints of the sparse correspondence stage (SPEC §2.1, paper §4.1):
+/// Harris corners, DoG blobs and uniform samples along Canny edges, on the
+/// character only, at most about 500 per image spread evenly, each with an
+/// orientation from the dominant gradient direction around it (as SIFT does).
+///
+/// Every length is a fraction of the character's size `D`, the diagonal of
+/// the bounding box of its opaque pixels [choice, SPEC §2.1], so that the
+/// detector behaves the same on a character drawn at any size.
+///
+/// Images are composited over a background grey level (white by default, as
+/// cartoons are drawn on paper) before any gradient is taken, so the
+/// character's silhouette is an edge whatever its colours; the alpha outline
+/// is added to the Canny edges too.
+
+
+
+namespace lpuppet {
+
+/// Keypoint::kind
+enum KeypointKind : int {
+  keypoint_corner = 0,  ///< Harris corner
+  keypoint_blob = 1,    ///< difference-of-Gaussians extremum
+  keypoint_edge = 2,    ///< uniform sample along a Canny edge
+};
+
+struct Keypoint {
+  Vec2d pos = Vec2d::Zero();  ///< pixel coordinates (x right, y down, integers at pixel centres)
+  double angle = 0;           ///< dominant gradient direction, radians in (−π, π], atan2(gy, gx) with y down
+  double scale = 0;           ///< characteristic radius in pixels (blob σ; the detector's window otherwise)
+  int kind = keypoint_corner; ///< KeypointKind
+};
+
+struct KeypointOptions {
+  /// The character's size D in pixels; 0: the diagonal of the opaque pixels' bounding box.
+  double diagonal = 0;
+  /// Grey level [0, 1] of the background the image is composited over.
+  double background = 1.0;
+  /// Margin kept around the character's bounding box when the images are
+  /// cropped for speed, fraction of D (at least 8 px).
+  double crop_margin = 0.05;
+
+  // --- selection (SPEC §2.1: "at most about 500 per image spread evenly")
+  int max_keypoints = 500;             ///< at most this many keypoints
+  double min_spacing = 0.012;          ///< smallest distance between two keypoints, fraction of D
+  bool corners = true;                 ///< detect Harris corners
+  bool blobs = true;                   ///< detect DoG blobs
+  bool edges = true;                   ///< sample Canny edges
+
+  // --- Harris (Harris & Stephens 1988)
+  double harris_sigma = 0.003;         ///< pre-smoothing σ, fraction of D (at least 0.7 px)
+  double harris_window = 0.012;        ///< structure-tensor window, fraction of D (odd, at least 3 px)
+  double harris_k = 0.04;              ///< det − k tr²
+  double harris_threshold = 0.01;      ///< response at least this fraction of the image's maximum
+
+  // --- DoG blobs (Lowe 2004)
+  double blob_sigma_min = 0.006;       ///< smallest blob σ, fraction of D
+  double blob_sigma_max = 0.04;        ///< largest blob σ, fraction of D
+  int blob_levels = 3;                 ///< scales per octave
+  double blob_threshold = 0.012;       ///< |DoG| at least this (grey levels in [0, 1])
+  double blob_edge_ratio = 10;         ///< principal curvature ratio limit (Lowe's r)
+
+  // --- Canny edges (Canny 1986), also used by the shape context
+  double canny_sigma = 0.0025;         ///< pre-smoothing σ, fraction of D (at least 0.6 px)
+  double canny_low = 40;               ///< hysteresis thresholds on the L2 Sobel gradient of 8-bit grey
+  double canny_high = 100;
+  double edge_spacing = 0.02;          ///< spacing of the edge samples, fraction of D
+
+  // --- orientation (SIFT's orientation histogram)
+  double orientation_sigma = 0.015;    ///< Gaussian weight σ, fraction of D (window radius 3σ)
+  int orientation_bins = 36;
+};
+
+/// A character image prepared once for detection and description. The
+/// images are cropped to the character's bounding box plus a margin
+/// (`origin` is the crop's top-left pixel in the full frame); every position
+/// in the API is in full-frame pixels.
+struct CharacterImage {
+  int frame_width = 0, frame_height = 0; ///< size of the full frame
+  cv::Point origin{0, 0};              ///< full-frame pixel of crop pixel (0, 0)
+  cv::Mat rgb;                         ///< h by w CV_32FC3, straight RGB in [0, 1]
+  cv::Mat gray;                        ///< h by w CV_32F, luminance composited over the background
+  cv::Mat gray8;                       ///< the same in CV_8U
+  cv::Mat opaque;                      ///< h by w CV_8U, 255 where alpha >= 128 (SPEC §1)
+  cv::Mat edges;                       ///< h by w CV_8U, 255 on Canny edges and the alpha outline
+  std::vector<cv::Point> edge_points;  ///< the edge pixels (crop coordinates), in raster order
+  double diagonal = 0;                 ///< D in pixels
+  Vec2d centroid = Vec2d::Zero();      ///< centre of mass of the opaque pixels (full frame)
+  int opaque_count = 0;                ///< number of opaque pixels
+  int width() const { return rgb.cols; }   ///< crop size
+  int height() const { return rgb.rows; }
+  /// Whether the crop pixel (x, y) is opaque (false outside the crop).
+  bool is_opaque(int x, int y) const {
+    return x >= 0 && y >= 0 && x < opaque.cols && y < opaque.rows && opaque.at<std::uint8_t>(y, x) != 0;
+  }
+  /// Full-frame position of crop pixel (x, y), and back.
+  Vec2d to_frame(double x, double y) const { return Vec2d(x + origin.x, y + origin.y); }
+  Vec2d to_crop(const Vec2d& p) const { return Vec2d(p.x() - origin.x, p.y() - origin.y); }
+};
+
+/// Diagonal of the bounding box of the opaque pixels (0 when there are none).
+inline double bounding_box_diagonal(const Mask& mask) {
+  int x0 = std::numeric_limits<int>::max(), y0 = x0, x1 = -1, y1 = -1;
+  for (int y = 0; y < mask.height; ++y)
+    for (int x = 0; x < mask.width; ++x)
+      if (opaque(mask, x, y)) {
+        x0 = std::min(x0, x); x1 = std::max(x1, x);
+        y0 = std::min(y0, y); y1 = std::max(y1, y);
+      }
+  if (x1 < 0) return 0;
+  return std::hypot(double(x1 - x0 + 1), double(y1 - y0 + 1));
+}
+
+namespace detail {
+namespace match {
+
+inline int odd_at_least(double v, int lo) {
+  int k = std::max(lo, static_cast<int>(std::lround(v)));
+  return k % 2 ? k : k + 1;
+}
+
+/// Greedy selection in priority order with a minimum distance r (grid hashed):
+/// returns the accepted indices, stopping once more than `limit` are accepted.
+inline std::vector<int> spread_select(const std::vector<Vec2d>& pts, const std::vector<int>& order, double r, int W,
+                                      int H, int limit) {
+  std::vector<int> chosen;
+  const double cell = std::max(r, 2.0);
+  const int gw = static_cast<int>(W / cell) + 1, gh = static_cast<int>(H / cell) + 1;
+  std::vector<int> head(static_cast<std::size_t>(gw) * gh, -1), next(pts.size(), -1);
+  const double r2 = r * r;
+  for (int i : order) {
+    const Vec2d& p = pts[i];
+    const int cx = std::clamp(static_cast<int>(p.x() / cell), 0, gw - 1);
+    const int cy = std::clamp(static_cast<int>(p.y() / cell), 0, gh - 1);
+    bool ok = true;
+    for (int y = std::max(0, cy - 1); ok && y <= std::min(gh - 1, cy + 1); ++y)
+      for (int x = std::max(0, cx - 1); ok && x <= std::min(gw - 1, cx + 1); ++x)
+        for (int j = head[static_cast<std::size_t>(y) * gw + x]; j >= 0; j = next[j])
+          if ((pts[j] - p).squaredNorm() < r2) { ok = false; break; }
+    if (!ok) continue;
+    chosen.push_back(i);
+    if (static_cast<int>(chosen.size()) > limit) return chosen;  // too many: the caller widens r
+    int& h = head[static_cast<std::size_t>(cy) * gw + cx];
+    next[i] = h;
+    h = i;
+  }
+  return chosen;
+}
+
+struct Candidate {
+  Vec2d pos;
+  double scale;
+  double response;  // larger first, within a kind
+  int kind;
+};
+
+inline void harris_candidates(const CharacterImage& img, const KeypointOptions& o, std::vector<Candidate>& out) {
+  const double D = img.diagonal;
+  cv::Mat smooth, resp;
+  cv::GaussianBlur(img.gray, smooth, cv::Size(0, 0), std::max(0.7, o.harris_sigma * D));
+  const int block = odd_at_least(o.harris_window * D, 3);
+  cv::cornerHarris(smooth, resp, block, 3, o.harris_k, cv::BORDER_REPLICATE);
+  double maxv = 0;
+  for (int y = 0; y < resp.rows; ++y)
+    for (int x = 0; x < resp.cols; ++x)
+      if (img.is_opaque(x, y)) maxv = std::max(maxv, double(resp.at<float>(y, x)));
+  if (!(maxv > 0)) return;
+  cv::Mat dil;
+  cv::dilate(resp, dil, cv::Mat());  // 3×3 local maxima
+  const float thr = static_cast<float>(o.harris_threshold * maxv);
+  for (int y = 0; y < resp.rows; ++y)
+    for (int x = 0; x < resp.cols; ++x) {
+      const float v = resp.at<float>(y, x);
+      if (v > thr && v >= dil.at<float>(y, x) && img.is_opaque(x, y))
+        out.push_back({img.to_frame(x, y), 0.5 * block, v / maxv, keypoint_corner});
+    }
+}
+
+/// SIFT-style DoG pyramid: octaves of `levels` + 3 Gaussians, each octave
+/// half the resolution of the one before; extrema over 26 neighbours, with
+/// Lowe's edge test. Three DoG levels are kept at a time.
+inline void blob_candidates(const CharacterImage& img, const KeypointOptions& o, std::vector<Candidate>& out) {
+  const double D = img.diagonal;
+  const int s = std::max(1, o.blob_levels);
+  const double sigma_min = std::max(0.8, o.blob_sigma_min * D), sigma_max = std::max(sigma_min, o.blob_sigma_max * D);
+  const double k = std::pow(2.0, 1.0 / s);
+  cv::Mat base;
+  cv::GaussianBlur(img.gray, base, cv::Size(0, 0), std::sqrt(std::max(0.01, sigma_min * sigma_min - 0.25)));
+  double octave_sigma = sigma_min;  // σ of level 0 in full-resolution pixels
+  int step = 1;                     // full-resolution pixels per octave pixel
+  const double r = o.blob_edge_ratio, edge_limit = (r + 1) * (r + 1) / r;
+  while (octave_sigma * k <= sigma_max * 1.0001 && base.cols >= 8 && base.rows >= 8) {
+    cv::Mat g0 = base, g1, next_base;
+    cv::Mat dog[3];  // ring of DoG levels i−1, i, i+1
+    for (int i = 1; i < s + 3; ++i) {
+      // Level i has σ_0 k^i (octave pixels): blur incrementally.
+      const double prev = octave_sigma / step * std::pow(k, i - 1), cur = prev * k;
+      cv::GaussianBlur(g0, g1, cv::Size(0, 0), std::sqrt(cur * cur - prev * prev));
+      cv::Mat& d = dog[(i - 1) % 3];
+      cv::subtract(g1, g0, d);
+      if (i == s) next_base = g1.clone();
+      std::swap(g0, g1);
+      const int level = i - 2;  // the DoG level whose both neighbours now exist
+      if (level < 1) continue;
+      const double sigma = octave_sigma * std::pow(k, level);
+      if (sigma > sigma_max * 1.0001) continue;
+      const cv::Mat &a = dog[(level - 1) % 3], &b = dog[level % 3], &c = dog[(level + 1) % 3];
+      for (int y = 1; y < b.rows - 1; ++y) {
+        const float* rb = b.ptr<float>(y);
+        for (int x = 1; x < b.cols - 1; ++x) {
+          const float v = rb[x];
+          if (std::abs(v) < o.blob_threshold) continue;
+          if (!img.is_opaque(x * step, y * step)) continue;
+          bool ext = true;
+          for (int dy = -1; ext && dy <= 1; ++dy) {
+            const float *ra = a.ptr<float>(y + dy), *rbb = b.ptr<float>(y + dy), *rc = c.ptr<float>(y + dy);
+            for (int dx = -1; ext && dx <= 1; ++dx) {
+              const float va = ra[x + dx], vb = rbb[x + dx], vc = rc[x + dx];
+              if (v > 0) ext = v >= va && v >= vc && (v > vb || (dx == 0 && dy == 0));
+              else ext = v <= va && v <= vc && (v < vb || (dx == 0 && dy == 0));
+            }
+          }
+          if (!ext) continue;
+          // Reject edge-like responses (Lowe 2004 §4.1): tr²/det of the 2×2 Hessian.
+          const double dxx = rb[x + 1] + rb[x - 1] - 2.0 * v;
+          const double dyy = b.ptr<float>(y + 1)[x] + b.ptr<float>(y - 1)[x] - 2.0 * v;
+          const double dxy = 0.25 * (b.ptr<float>(y + 1)[x + 1] - b.ptr<float>(y + 1)[x - 1] -
+                                     b.ptr<float>(y - 1)[x + 1] + b.ptr<float>(y - 1)[x - 1]);
+          const double tr = dxx + dyy, det = dxx * dyy - dxy * dxy;
+          if (det <= 0 || tr * tr / det >= edge_limit) continue;
+          out.push_back({img.to_frame(x * step, y * step), sigma, std::abs(v), keypoint_blob});
+        }
+      }
+    }
+    // Next octave: level s (σ = 2 σ_0) taken every second pixel.
+    cv::resize(next_base, base, cv::Size(next_base.cols / 2, next_base.rows / 2), 0, 0, cv::INTER_NEAREST);
+    octave_sigma *= 2;
+    step *= 2;
+  }
+}
+
+inline void edge_candidates(const CharacterImage& img, const KeypointOptions& o, std::vector<Candidate>& out) {
+  const double spacing = std::max(1.0, o.edge_spacing * img.diagonal);
+  std::vector<Vec2d> pts;
+  std::vector<int> order;
+  for (const cv::Point& p : img.edge_points)
+    if (img.is_opaque(p.x, p.y)) {
+      order.push_back(static_cast<int>(pts.size()));
+      pts.emplace_back(p.x, p.y);
+    }
+  const std::vector<int> chosen =
+      spread_select(pts, order, spacing, img.width(), img.height(), std::numeric_limits<int>::max() - 1);
+  for (int i : chosen) out.push_back({img.to_frame(pts[i].x(), pts[i].y()), 0.5 * spacing, 0.0, keypoint_edge});
+}
+
+}  // namespace match
+}  // namespace detail
+
+/// Prepares an image for detection and description: the crop around the
+/// character, grey composite, opaque pixels, Canny edges (with the alpha
+/// outline), D and the centre of mass.
+/// @param rgb   W by H by 3, RGB in [0, 1]
+/// @param mask  W by H, the character where >= 128
+/// Throws lpuppet::Error if the sizes differ or the mask is empty.
+inline CharacterImage prepare_character(const ImageF& rgb, const Mask& mask, const KeypointOptions& o = {}) {
+  if (rgb.channels != 3) throw Error("", "keypoints: the image must have 3 channels");
+  if (rgb.width != mask.width || rgb.height != mask.height || mask.channels != 1)
+    throw Error("", "keypoints: the image and its mask differ in size");
+  CharacterImage img;
+  img.frame_width = rgb.width;
+  img.frame_height = rgb.height;
+  int x0 = std::numeric_limits<int>::max(), y0 = x0, x1 = -1, y1 = -1;
+  double cx = 0, cy = 0;
+  int n = 0;
+  for (int y = 0; y < mask.height; ++y)
+    for (int x = 0; x < mask.width; ++x)
+      if (opaque(mask, x, y)) {
+        x0 = std::min(x0, x); x1 = std::max(x1, x);
+        y0 = std::min(y0, y); y1 = std::max(y1, y);
+        cx += x; cy += y; ++n;
+      }
+  if (n == 0) throw Error("", "keypoints: the mask has no opaque pixel");
+  img.opaque_count = n;
+  img.centroid = Vec2d(cx / n, cy / n);
+  img.diagonal = o.diagonal > 0 ? o.diagonal : std::hypot(double(x1 - x0 + 1), double(y1 - y0 + 1));
+  const double D = img.diagonal;
+  const int margin = std::max(8, static_cast<int>(std::ceil(o.crop_margin * D)));
+  x0 = std::max(0, x0 - margin); y0 = std::max(0, y0 - margin);
+  x1 = std::min(rgb.width - 1, x1 + margin); y1 = std::min(rgb.height - 1, y1 + margin);
+  img.origin = cv::Point(x0, y0);
+  const int W = x1 - x0 + 1, H = y1 - y0 + 1;
+  img.rgb = cv::Mat(H, W, CV_32FC3);
+  img.gray = cv::Mat(H, W, CV_32F);
+  img.opaque = cv::Mat(H, W, CV_8U);
+  const float bg = static_cast<float>(o.background);
+  for (int y = 0; y < H; ++y) {
+    cv::Vec3f* crgb = img.rgb.ptr<cv::Vec3f>(y);
+    float* cg = img.gray.ptr<float>(y);
+    std::uint8_t* co = img.opaque.ptr<std::uint8_t>(y);
+    for (int x = 0; x < W; ++x) {
+      const float* p = rgb.pixel(x + x0, y + y0);
+      const std::uint8_t m = mask(x + x0, y + y0);
+      crgb[x] = cv::Vec3f(p[0], p[1], p[2]);
+      const float a = m / 255.f;
+      cg[x] = a * (0.299f * p[0] + 0.587f * p[1] + 0.114f * p[2]) + (1.f - a) * bg;
+      co[x] = m >= 128 ? 255 : 0;
+    }
+  }
+  img.gray.convertTo(img.gray8, CV_8U, 255.0);
+  cv::Mat smooth;
+  cv::GaussianBlur(img.gray8, smooth, cv::Size(0, 0), std::max(0.6, o.canny_sigma * D));
+  cv::Canny(smooth, img.edges, o.canny_low, o.canny_high, 3, true);
+  // The alpha outline: opaque pixels with a transparent 4-neighbour.
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      if (!img.is_opaque(x, y)) continue;
+      if (!img.is_opaque(x - 1, y) || !img.is_opaque(x + 1, y) || !img.is_opaque(x, y - 1) || !img.is_opaque(x, y + 1))
+        img.edges.at<std::uint8_t>(y, x) = 255;
+    }
+  for (int y = 0; y < H; ++y) {
+    const std::uint8_t* e = img.edges.ptr<std::uint8_t>(y);
+    for (int x = 0; x < W; ++x)
+      if (e[x]) img.edge_points.emplace_back(x, y);
+  }
+  return img;
+}
+
+/// Gradients for SIFT's orientation histogram: per crop pixel the gradient
+/// magnitude and direction, from a lightly smoothed grey image.
+struct OrientationField {
+  cv::Mat magnitude;  ///< CV_32F
+  cv::Mat angle;      ///< CV_32F, radians in [0, 2π), atan2(gy, gx) with y down
+  std::vector<float> weight;  ///< (2R+1)² Gaussian weights of the window, 0 outside the disc
+  int radius = 0;
+  double sigma = 1;
+};
+
+inline OrientationField orientation_field(const CharacterImage& img, const KeypointOptions& o = {}) {
+  OrientationField f;
+  cv::Mat smooth, gx, gy;
+  cv::GaussianBlur(img.gray, smooth, cv::Size(0, 0), std::max(0.7, 0.003 * img.diagonal));
+  cv::Sobel(smooth, gx, CV_32F, 1, 0, 3, 0.125);
+  cv::Sobel(smooth, gy, CV_32F, 0, 1, 3, 0.125);
+  cv::cartToPolar(gx, gy, f.magnitude, f.angle);
+  f.sigma = std::max(1.0, o.orientation_sigma * img.diagonal);
+  f.radius = std::max(1, static_cast<int>(std::lround(3 * f.sigma)));
+  const int R = f.radius, n = 2 * R + 1;
+  f.weight.assign(static_cast<std::size_t>(n) * n, 0.f);
+  for (int dy = -R; dy <= R; ++dy)
+    for (int dx = -R; dx <= R; ++dx)
+      if (dx * dx + dy * dy <= R * R)
+        f.weight[static_cast<std::size_t>(dy + R) * n + (dx + R)] =
+            static_cast<float>(std::exp(-(dx * dx + dy * dy) / (2 * f.sigma * f.sigma)));
+  return f;
+}
+
+/// SIFT's dominant orientation (Lowe 2004 §5): a histogram of gradient
+/// directions weighted by magnitude and a Gaussian of σ = orientation_sigma·D
+/// (window radius 3σ), smoothed twice by [1 1 1]/3, its peak refined by a parabola.
+/// @param pos  crop coordinates
+/// @return radians, atan2(gy, gx) in the image frame (y down), in (−π, π]
+inline double dominant_orientation(const OrientationField& f, const Vec2d& pos, int bins = 36) {
+  const double two_pi = 6.283185307179586476925286766559;
+  const int R = f.radius, n = 2 * R + 1;
+  const int px = static_cast<int>(std::lround(pos.x())), py = static_cast<int>(std::lround(pos.y()));
+  std::vector<double> hist(static_cast<std::size_t>(bins), 0.0);
+  const float to_bin = static_cast<float>(bins / two_pi);
+  for (int dy = -R; dy <= R; ++dy) {
+    const int y = py + dy;
+    if (y < 0 || y >= f.magnitude.rows) continue;
+    const float* m = f.magnitude.ptr<float>(y);
+    const float* a = f.angle.ptr<float>(y);
+    const float* w = &f.weight[static_cast<std::size_t>(dy + R) * n + R];
+    for (int dx = std::max(-R, -px); dx <= std::min(R, f.magnitude.cols - 1 - px); ++dx) {
+      const float v = w[dx] * m[px + dx];
+      if (!(v > 0)) continue;
+      // Linear interpolation between the two nearest bins.
+      const float b = a[px + dx] * to_bin;
+      const int b0 = static_cast<int>(b);
+      const float t = b - static_cast<float>(b0);
+      hist[static_cast<std::size_t>(b0 % bins)] += v * (1 - t);
+      hist[static_cast<std::size_t>((b0 + 1) % bins)] += v * t;
+    }
+  }
+  for (int pass = 0; pass < 2; ++pass) {
+    std::vector<double> h2(hist.size());
+    for (int i = 0; i < bins; ++i) h2[i] = (hist[(i + bins - 1) % bins] + hist[i] + hist[(i + 1) % bins]) / 3;
+    hist.swap(h2);
+  }
+  const int best = static_cast<int>(std::max_element(hist.begin(), hist.end()) - hist.begin());
+  if (!(hist[best] > 0)) return 0;
+  const double l = hist[(best + bins - 1) % bins], c = hist[best], r = hist[(best + 1) % bins];
+  const double den = l - 2 * c + r;
+  const double off = den < 0 ? 0.5 * (l - r) / den : 0.0;
+  return wrap_angle((best + off) * two_pi / bins);
+}
+
+/// Harris corners, DoG blobs and Canny edge samples on the character, at most
+/// `max_keypoints` spread evenly: candidates are taken in the order corners
+/// (strongest first), blobs (strongest first), edge samples, each accepted if
+/// no accepted keypoint lies within a radius r; r is the smallest (at least
+/// min_spacing·D) that keeps the count within max_keypoints (bisection).
+/// Each gets SIFT's dominant orientation. Deterministic.
+inline std::vector<Keypoint> detect_keypoints(const CharacterImage& img, const KeypointOptions& o = {}) {
+  using namespace detail::match;
+  std::vector<Candidate> cand;
+  if (o.corners) harris_candidates(img, o, cand);
+  if (o.blobs) blob_candidates(img, o, cand);
+  if (o.edges) edge_candidates(img, o, cand);
+  std::vector<int> order(cand.size());
+  std::iota(order.begin(), order.end(), 0);
+  std::stable_sort(order.begin(), order.end(), [&](int a, int b) {
+    if (cand[a].kind != cand[b].kind) return cand[a].kind < cand[b].kind;
+    return cand[a].response > cand[b].response;
+  });
+  std::vector<Vec2d> pts(cand.size());
+  for (std::size_t i = 0; i < cand.size(); ++i) pts[i] = img.to_crop(cand[i].pos);
+  const int W = img.width(), H = img.height(), limit = std::max(0, o.max_keypoints);
+  double lo = std::max(0.5, o.min_spacing * img.diagonal);
+  std::vector<int> chosen = spread_select(pts, order, lo, W, H, limit);
+  if (static_cast<int>(chosen.size()) > limit) {
+    // Bisection on r: hi keeps the count within the limit.
+    double hi = lo;
+    std::vector<int> at_hi;
+    do {
+      hi *= 2;
+      at_hi = spread_select(pts, order, hi, W, H, limit);
+    } while (static_cast<int>(at_hi.size()) > limit && hi < W + H);
+    for (int it = 0; it < 14; ++it) {
+      const double mid = 0.5 * (lo + hi);
+      std::vector<int> c = spread_select(pts, order, mid, W, H, limit);
+      if (static_cast<int>(c.size()) > limit) lo = mid;
+      else { hi = mid; at_hi.swap(c); }
+    }
+    chosen.swap(at_hi);
+    if (static_cast<int>(chosen.size()) > limit) chosen.resize(static_cast<std::size_t>(limit));
+  }
+  const OrientationField field = orientation_field(img, o);
+  std::vector<Keypoint> out;
+  out.reserve(chosen.size());
+  for (int i : chosen) {
+    Keypoint k;
+    k.pos = cand[i].pos;
+    k.scale = cand[i].scale;
+    k.kind = cand[i].kind;
+    k.angle = dominant_orientation(field, img.to_crop(k.pos), std::max(4, o.orientation_bins));
+    out.push_back(k);
+  }
+  return out;
+}
+
+/// detect_keypoints on an RGB image and its mask (see prepare_character).
+/// @param rgb   W by H by 3, RGB in [0, 1]
+/// @param mask  W by H, the character where >= 128
+/// @return at most options.max_keypoints keypoints on opaque pixels
+inline std::vector<Keypoint> detect_keypoints(const ImageF& rgb, const Mask& mask, const KeypointOptions& o = {}) {
+  return detect_keypoints(prepare_character(rgb, mask, o), o);
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/match/keypoints.hpp ----
+
+namespace lpuppet {
+
+struct DescriptorOptions {
+  // --- colour histogram (SPEC §2.1: 32 bins × 3 channels in a disc of 0.04 D)
+  double color_radius = 0.04;   ///< disc radius, fraction of D
+  int color_bins = 32;          ///< bins per channel
+  // --- SIFT (SPEC §2.1: "SIFT window about the same" as the colour disc)
+  double sift_radius = 0.04;    ///< radius of SIFT's sampling window, fraction of D
+  // --- shape context (SPEC §2.1: 6 radius × 12 angle bins, 0.01 D to 0.12 D, log-spaced)
+  double shape_inner = 0.01;    ///< inner radius, fraction of D
+  double shape_outer = 0.12;    ///< outer radius, fraction of D
+  int shape_rings = 6;
+  int shape_angles = 12;
+};
+
+/// Column counts of the parts and of the whole descriptor.
+constexpr int color_histogram_size = 96;
+constexpr int sift_size = 128;
+constexpr int shape_context_size = 72;
+constexpr int offset_size = 2;
+constexpr int descriptor_size = color_histogram_size + sift_size + shape_context_size + offset_size;  // 298
+/// First column of each part in the concatenation.
+constexpr int color_histogram_column = 0;
+constexpr int sift_column = color_histogram_size;
+constexpr int shape_context_column = sift_column + sift_size;
+constexpr int offset_column = shape_context_column + shape_context_size;
+
+/// Colour histogram in a disc around each keypoint (rotation invariant: a
+/// disc has no orientation). Per channel, `color_bins` bins over [0, 1]; each
+/// opaque pixel votes into the two nearest bin centres (linear
+/// interpolation) with weight 1 − (r/R)², r its distance to the keypoint, R the
+/// disc radius, so pixels entering or leaving the disc change it little. The
+/// weights are divided by their sum over the whole disc: per channel the
+/// histogram sums to the (weighted) fraction of the disc on the character.
+/// @param img        a prepared character image (prepare_character)
+/// @param keypoints  #K keypoints (full-frame positions)
+/// @return #K by 3·color_bins (96), R bins then G then B
+inline Eigen::MatrixXf color_histogram_descriptors(const CharacterImage& img, const std::vector<Keypoint>& keypoints,
+                                                   const DescriptorOptions& o = {}) {
+  const int nb = std::max(1, o.color_bins), K = static_cast<int>(keypoints.size());
+  Eigen::MatrixXf out = Eigen::MatrixXf::Zero(K, 3 * nb);
+  const double R = std::max(1.0, o.color_radius * img.diagonal);
+  const int Ri = static_cast<int>(std::floor(R)), n = 2 * Ri + 1;
+  std::vector<float> weight(static_cast<std::size_t>(n) * n, 0.f);
+  double total = 0;
+  for (int dy = -Ri; dy <= Ri; ++dy)
+    for (int dx = -Ri; dx <= Ri; ++dx) {
+      const double w = 1 - (dx * dx + dy * dy) / (R * R);
+      if (w > 0) total += weight[static_cast<std::size_t>(dy + Ri) * n + dx + Ri] = static_cast<float>(w);
+    }
+  // Per pixel and channel: the lower bin and the weight of the upper one.
+  const int W = img.width(), H = img.height();
+  std::vector<std::int16_t> bin(static_cast<std::size_t>(W) * H * 3);
+  std::vector<float> frac(bin.size());
+  for (int y = 0; y < H; ++y) {
+    const cv::Vec3f* p = img.rgb.ptr<cv::Vec3f>(y);
+    for (int x = 0; x < W; ++x)
+      for (int c = 0; c < 3; ++c) {
+        const float b = std::clamp(p[x][c], 0.f, 1.f) * static_cast<float>(nb) - 0.5f;  // bin centres at (i + ½)/nb
+        int b0 = static_cast<int>(std::floor(b));
+        float t = b - static_cast<float>(b0);
+        if (b0 < 0) { b0 = 0; t = 0; }
+        if (b0 >= nb - 1) { b0 = nb - 1; t = 0; }
+        const std::size_t i = (static_cast<std::size_t>(y) * W + x) * 3 + c;
+        bin[i] = static_cast<std::int16_t>(b0);
+        frac[i] = t;
+      }
+  }
+  const float inv = static_cast<float>(1.0 / total);
+  for (int k = 0; k < K; ++k) {
+    const Vec2d q = img.to_crop(keypoints[k].pos);
+    const int px = static_cast<int>(std::lround(q.x())), py = static_cast<int>(std::lround(q.y()));
+    std::vector<float> h(static_cast<std::size_t>(3 * nb), 0.f);
+    for (int dy = -Ri; dy <= Ri; ++dy) {
+      const int y = py + dy;
+      if (y < 0 || y >= H) continue;
+      const std::uint8_t* op = img.opaque.ptr<std::uint8_t>(y);
+      for (int dx = std::max(-Ri, -px); dx <= std::min(Ri, W - 1 - px); ++dx) {
+        const int x = px + dx;
+        const float w = weight[static_cast<std::size_t>(dy + Ri) * n + dx + Ri];
+        if (w <= 0 || !op[x]) continue;
+        const std::size_t i = (static_cast<std::size_t>(y) * W + x) * 3;
+        for (int c = 0; c < 3; ++c) {
+          const int b0 = bin[i + c];
+          const float t = frac[i + c];
+          h[static_cast<std::size_t>(c * nb + b0)] += w * (1 - t);
+          if (t > 0) h[static_cast<std::size_t>(c * nb + b0 + 1)] += w * t;
+        }
+      }
+    }
+    for (int j = 0; j < 3 * nb; ++j) out(k, j) = h[static_cast<std::size_t>(j)] * inv;
+  }
+  return out;
+}
+
+/// SIFT descriptors (Lowe 2004) by OpenCV's `cv::SIFT::compute` on the grey
+/// composite, each oriented by the keypoint's angle (cv::KeyPoint::angle is
+/// that angle in degrees, clockwise on screen as ours) so that they are
+/// rotation invariant for every kind of keypoint, with a sampling window of
+/// radius sift_radius·D (OpenCV's window radius is about 5.3 × KeyPoint::size).
+/// @return #K by 128 (OpenCV's scaling: entries 0..255)
+inline Eigen::MatrixXf sift_descriptors(const CharacterImage& img, const std::vector<Keypoint>& keypoints,
+                                        const DescriptorOptions& o = {}) {
+  const int K = static_cast<int>(keypoints.size());
+  Eigen::MatrixXf out = Eigen::MatrixXf::Zero(K, sift_size);
+  if (K == 0) return out;
+  const double rad_to_deg = 57.295779513082320876798154814105;
+  // OpenCV: radius = 3 · (size / 2) · √2 · (4 + 1) / 2 ≈ 5.303 size.
+  const float size = static_cast<float>(std::max(0.5, o.sift_radius * img.diagonal / 5.3033));
+  std::vector<cv::KeyPoint> kp;
+  kp.reserve(keypoints.size());
+  for (const Keypoint& k : keypoints) {
+    const Vec2d q = img.to_crop(k.pos);
+    double deg = k.angle * rad_to_deg;
+    deg = std::fmod(deg, 360.0);
+    if (deg < 0) deg += 360.0;
+    if (deg >= 360.0) deg = 0;
+    kp.emplace_back(cv::Point2f(static_cast<float>(q.x()), static_cast<float>(q.y())), size, static_cast<float>(deg));
+  }
+  cv::Mat desc;
+  cv::Ptr<cv::SIFT> sift = cv::SIFT::create(0, 1);  // one layer per octave: octave 0 only is built
+  sift->compute(img.gray8, kp, desc);
+  if (desc.rows != K || desc.cols != sift_size || desc.type() != CV_32F)
+    throw Error("", "descriptors: cv::SIFT returned an unexpected descriptor matrix");
+  for (int k = 0; k < K; ++k) {
+    const float* d = desc.ptr<float>(k);
+    for (int j = 0; j < sift_size; ++j) out(k, j) = d[j];
+  }
+  return out;
+}
+
+/// Rotation-invariant shape context (Belongie et al. 2002; Fourier
+/// magnitudes as Zahn & Roskies 1972) of the edge pixels (Canny and alpha
+/// outline) around each keypoint (CharacterImage::edge_points, which must be
+/// in raster order).
+///
+/// Bins: ring i ∈ [0, rings) covers r ∈ [r_in gⁱ, r_in gⁱ⁺¹), g = (r_out/r_in)^(1/rings)
+/// (ring 0 also holds 0 < r < r_in; the keypoint's own pixel is not counted); angle bin j covers φ = atan2(dy, dx) ∈
+/// [2πj/A, 2π(j+1)/A). Each edge pixel within r_out votes bilinearly into the
+/// two nearest rings (in log r) and the two nearest angle bins (circularly).
+/// The histogram is divided by its sum (when not zero).
+///
+/// Rotation invariance: per ring, the magnitudes |X_k| of the A-point DFT
+/// X_k = Σ_j h_j e^{−2πi jk/A} over the angle bins, **all A of them,
+/// k = 0..A−1** (k = 0 is the ring's total; as h is real, |X_k| = |X_{A−k}|, so
+/// for A = 12 the magnitudes k = 7..11 repeat k = 5..1: they are kept so that
+/// the descriptor has the paper's size and, by Parseval, Σ_k |X_k|² = A Σ_j h_j²).
+/// A rotation shifts h circularly (by a fraction of a bin in general, which
+/// the bilinear votes turn into a smooth change) and leaves |X_k| unchanged.
+/// @return #K by rings·A (72), ring-major: column i·A + k is |X_k| of ring i
+inline Eigen::MatrixXf shape_context_descriptors(const CharacterImage& img, const std::vector<Keypoint>& keypoints,
+                                                 const DescriptorOptions& o = {}) {
+  const double two_pi = 6.283185307179586476925286766559;
+  const int rings = std::max(1, o.shape_rings), A = std::max(1, o.shape_angles), K = static_cast<int>(keypoints.size());
+  Eigen::MatrixXf out = Eigen::MatrixXf::Zero(K, rings * A);
+  const double r_in = std::max(0.5, o.shape_inner * img.diagonal);
+  const double r_out = std::max(r_in * 1.01, o.shape_outer * img.diagonal);
+  const int R = static_cast<int>(std::ceil(r_out)), n = 2 * R + 1;
+  // Per offset: up to 4 (bin, weight) votes.
+  struct Vote { int bin[4]; float w[4]; };
+  std::vector<Vote> lut(static_cast<std::size_t>(n) * n);
+  std::vector<std::uint8_t> inside(lut.size(), 0);
+  const double log_ratio = std::log(r_out / r_in);
+  for (int dy = -R; dy <= R; ++dy)
+    for (int dx = -R; dx <= R; ++dx) {
+      const double r = std::hypot(double(dx), double(dy));
+      if (r >= r_out || r == 0) continue;  // the keypoint's own pixel has no direction
+      const std::size_t idx = static_cast<std::size_t>(dy + R) * n + dx + R;
+      inside[idx] = 1;
+      // Ring coordinate with centres at i + ½.
+      const double rho = (r > r_in ? rings * std::log(r / r_in) / log_ratio : 0.0) - 0.5;
+      int i0 = static_cast<int>(std::floor(rho));
+      double ti = rho - i0;
+      if (i0 < 0) { i0 = 0; ti = 0; }
+      if (i0 >= rings - 1) { i0 = rings - 1; ti = 0; }
+      const int i1 = std::min(rings - 1, i0 + 1);
+      double phi = std::atan2(double(dy), double(dx));
+      if (phi < 0) phi += two_pi;
+      const double a = phi / two_pi * A - 0.5;
+      const int a0f = static_cast<int>(std::floor(a));
+      const double ta = a - a0f;
+      const int a0 = ((a0f % A) + A) % A, a1 = (a0 + 1) % A;
+      Vote& v = lut[idx];
+      v.bin[0] = i0 * A + a0; v.w[0] = static_cast<float>((1 - ti) * (1 - ta));
+      v.bin[1] = i0 * A + a1; v.w[1] = static_cast<float>((1 - ti) * ta);
+      v.bin[2] = i1 * A + a0; v.w[2] = static_cast<float>(ti * (1 - ta));
+      v.bin[3] = i1 * A + a1; v.w[3] = static_cast<float>(ti * ta);
+    }
+  // DFT table.
+  std::vector<double> cs(static_cast<std::size_t>(A) * A), sn(cs.size());
+  for (int k = 0; k < A; ++k)
+    for (int j = 0; j < A; ++j) {
+      cs[static_cast<std::size_t>(k) * A + j] = std::cos(two_pi * k * j / A);
+      sn[static_cast<std::size_t>(k) * A + j] = std::sin(two_pi * k * j / A);
+    }
+  const int H = img.height();
+  // The edge pixels are in raster order: per crop row, where its run starts.
+  std::vector<std::size_t> row_start(static_cast<std::size_t>(H) + 1, 0);
+  for (const cv::Point& e : img.edge_points) ++row_start[static_cast<std::size_t>(e.y) + 1];
+  for (int y = 0; y < H; ++y) row_start[static_cast<std::size_t>(y) + 1] += row_start[static_cast<std::size_t>(y)];
+  std::vector<double> h(static_cast<std::size_t>(rings) * A);
+  for (int q = 0; q < K; ++q) {
+    std::fill(h.begin(), h.end(), 0.0);
+    const Vec2d c = img.to_crop(keypoints[q].pos);
+    const int px = static_cast<int>(std::lround(c.x())), py = static_cast<int>(std::lround(c.y()));
+    for (int dy = -R; dy <= R; ++dy) {
+      const int y = py + dy;
+      if (y < 0 || y >= H) continue;
+      const std::size_t row = static_cast<std::size_t>(dy + R) * n + R;
+      auto first = img.edge_points.begin() + static_cast<std::ptrdiff_t>(row_start[static_cast<std::size_t>(y)]);
+      auto last = img.edge_points.begin() + static_cast<std::ptrdiff_t>(row_start[static_cast<std::size_t>(y) + 1]);
+      first = std::lower_bound(first, last, px - R, [](const cv::Point& e, int x) { return e.x < x; });
+      for (auto it = first; it != last && it->x <= px + R; ++it) {
+        const std::size_t idx = static_cast<std::size_t>(static_cast<std::ptrdiff_t>(row) + (it->x - px));
+        if (!inside[idx]) continue;
+        const Vote& v = lut[idx];
+        for (int t = 0; t < 4; ++t) h[static_cast<std::size_t>(v.bin[t])] += v.w[t];
+      }
+    }
+    double sum = 0;
+    for (double v : h) sum += v;
+    if (sum > 0)
+      for (double& v : h) v /= sum;
+    for (int i = 0; i < rings; ++i)
+      for (int k = 0; k < A; ++k) {
+        double re = 0, im = 0;
+        for (int j = 0; j < A; ++j) {
+          const double v = h[static_cast<std::size_t>(i) * A + j];
+          re += v * cs[static_cast<std::size_t>(k) * A + j];
+          im -= v * sn[static_cast<std::size_t>(k) * A + j];
+        }
+        out(q, i * A + k) = static_cast<float>(std::sqrt(re * re + im * im));
+      }
+  }
+  return out;
+}
+
+/// Offset of each keypoint from the character's centre of mass, in units of D.
+/// @return #K by 2: ((x − c_x)/D, (y − c_y)/D)
+inline Eigen::MatrixXf offset_descriptors(const CharacterImage& img, const std::vector<Keypoint>& keypoints) {
+  Eigen::MatrixXf out(static_cast<Eigen::Index>(keypoints.size()), offset_size);
+  for (std::size_t k = 0; k < keypoints.size(); ++k) {
+    const Vec2d d = (keypoints[k].pos - img.centroid) / img.diagonal;
+    out(static_cast<Eigen::Index>(k), 0) = static_cast<float>(d.x());
+    out(static_cast<Eigen::Index>(k), 1) = static_cast<float>(d.y());
+  }
+  return out;
+}
+
+/// The concatenated descriptor (not normalised; see normalize_jointly).
+/// With other than the default bin counts the parts have other sizes; the
+/// order stays colour, SIFT, shape context, offset.
+/// @return #K by 298 (with the default options)
+inline Eigen::MatrixXf describe_keypoints(const CharacterImage& img, const std::vector<Keypoint>& keypoints,
+                                          const DescriptorOptions& o = {}) {
+  const Eigen::MatrixXf c = color_histogram_descriptors(img, keypoints, o);
+  const Eigen::MatrixXf s = sift_descriptors(img, keypoints, o);
+  const Eigen::MatrixXf h = shape_context_descriptors(img, keypoints, o);
+  const Eigen::MatrixXf f = offset_descriptors(img, keypoints);
+  Eigen::MatrixXf out(c.rows(), c.cols() + s.cols() + h.cols() + f.cols());
+  out << c, s, h, f;
+  return out;
+}
+
+/// describe_keypoints on an RGB image and its mask.
+/// @param rgb   W by H by 3, RGB in [0, 1]
+/// @param mask  W by H, the character where >= 128
+/// @param kopt  image preparation (D, background, Canny) as for detection
+inline Eigen::MatrixXf describe_keypoints(const ImageF& rgb, const Mask& mask, const std::vector<Keypoint>& keypoints,
+                                          const DescriptorOptions& o = {}, const KeypointOptions& kopt = {}) {
+  return describe_keypoints(prepare_character(rgb, mask, kopt), keypoints, o);
+}
+
+/// Per-column statistics of descriptors: F ↦ (F − mean) / stddev.
+struct DescriptorNormalization {
+  Eigen::RowVectorXf mean;    ///< 1 by #columns
+  Eigen::RowVectorXf stddev;  ///< 1 by #columns; a constant column has 1 (it becomes 0)
+  /// Normalises the rows of F in place. @param F  #K by #columns
+  void apply(Eigen::MatrixXf& F) const {
+    if (F.cols() != mean.cols()) throw Error("", "descriptors: normalisation of a matrix with another column count");
+    F.rowwise() -= mean;
+    F.array().rowwise() /= stddev.array();
+  }
+};
+
+/// Mean and standard deviation of every column over the rows of all the sets.
+/// @param sets  descriptor matrices with the same column count (#K_i by #columns)
+inline DescriptorNormalization descriptor_statistics(const std::vector<const Eigen::MatrixXf*>& sets) {
+  DescriptorNormalization s;
+  Eigen::Index cols = -1, rows = 0;
+  for (const Eigen::MatrixXf* F : sets) {
+    if (cols >= 0 && F->cols() != cols) throw Error("", "descriptors: the sets have different column counts");
+    cols = F->cols();
+    rows += F->rows();
+  }
+  if (cols < 0) cols = 0;
+  Eigen::RowVectorXd sum = Eigen::RowVectorXd::Zero(cols), sum2 = Eigen::RowVectorXd::Zero(cols);
+  for (const Eigen::MatrixXf* F : sets) sum += F->cast<double>().colwise().sum();
+  const Eigen::RowVectorXd mean = rows > 0 ? Eigen::RowVectorXd(sum / double(rows)) : sum;
+  for (const Eigen::MatrixXf* F : sets)
+    sum2 += (F->cast<double>().rowwise() - mean).array().square().matrix().colwise().sum();
+  s.mean = mean.cast<float>();
+  s.stddev.resize(cols);
+  for (Eigen::Index j = 0; j < cols; ++j) {
+    const double sd = rows > 0 ? std::sqrt(sum2(j) / double(rows)) : 0.0;
+    s.stddev(j) = sd > 1e-8 ? static_cast<float>(sd) : 1.f;
+  }
+  return s;
+}
+
+/// Normalises every column to zero mean and unit variance over all the sets
+/// jointly (SPEC §2.1: "over all images in the analysis"), in place.
+/// @param sets  #K_i by #columns descriptor matrices
+/// @return the statistics used (to normalise further sets the same way)
+inline DescriptorNormalization normalize_jointly(const std::vector<Eigen::MatrixXf*>& sets) {
+  std::vector<const Eigen::MatrixXf*> c(sets.begin(), sets.end());
+  const DescriptorNormalization s = descriptor_statistics(c);
+  for (Eigen::MatrixXf* F : sets) s.apply(*F);
+  return s;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/match/descriptors.hpp ----
+// ---- begin lpuppet/match/nearest.hpp ----
+/// @file nearest.hpp
+/// Nearest neighbours in descriptor space (SPEC §2.1): the K nearest target
+/// keypoints N(q) of every reference keypoint and the mutual nearest
+/// neighbours, with nanoflann KD-trees.
+///
+/// An exact KD-tree in 298 dimensions degrades to brute force, so the tree is
+/// built over a low-dimensional embedding whose distances are LOWER BOUNDS of
+/// the true ones, and true distances are computed only for the points the
+/// embedding cannot rule out:
+///
+///     e(x) = ( Bᵀ(x − μ),  ‖(I − BBᵀ)(x − μ)‖ )      (d + 1 values)
+///
+/// with B a D by d orthonormal basis of the descriptors' leading principal
+/// directions (fitted on a sample). As (x − y) splits into orthogonal parts in
+/// and out of span(B), and ‖r_x − r_y‖ ≥ |‖r_x‖ − ‖r_y‖| for the residuals,
+/// ‖e(x) − e(y)‖ ≤ ‖x − y‖ for every pair.
+///
+/// Two search modes (NearestOptions::exact):
+/// - near-exact (default): the `candidates` nearest points in the embedding
+///   (a nanoflann kNN search, with nanoflann's eps) are re-ranked by their
+///   true distance. Recall against brute force is measured in
+///   tests/match/nearest.cpp and bench/bench_match.cpp: on 2,000 × 2,000 real
+///   descriptors about 0.97 for the nearest neighbour, 0.7 for the 5th, 0.995
+///   for the mutual nearest neighbours, at a quarter of brute force's time.
+/// - exact: a branch-and-bound search in the embedding that prunes with the
+///   k-th best TRUE distance found so far and computes true distances for
+///   every point it cannot prune: the result is the exact k nearest (up to
+///   float rounding and the order of ties), at a higher cost.
+///
+/// Distances are squared Euclidean distances. Ties are broken arbitrarily
+/// (nanoflann's order): compare distances, not indices.
+#include <Eigen/Eigenvalues>
+#include <Eigen/QR>
+
+#include <nanoflann.hpp>
+
+
+namespace lpuppet {
+
+struct NearestOptions {
+  int projection_dims = 24;  ///< d, dimension of the embedding's principal part (≤ the descriptor size)
+  int candidates = 24;       ///< near-exact mode: points retrieved in the embedding and re-ranked (≥ k)
+  bool exact = false;        ///< exact branch-and-bound search instead
+  float tree_eps = 4;        ///< near-exact mode: nanoflann's eps (prunes nodes with (1 + eps)·bound² > worst²)
+  /// Mutual nearest neighbours: also check with a KD-tree search over the
+  /// reference keypoints (with tree_eps unless `exact`) that no other
+  /// reference keypoint is closer to the target. Otherwise only those whose
+  /// `candidates` re-ranked targets include it are compared: about 40 % faster
+  /// in all; on real descriptors (bench_match) under 1 % of the reported pairs
+  /// are then not mutual. Always done in `exact` mode.
+  bool verify_mutual = false;
+  int leaf_size = 32;        ///< nanoflann leaf_max_size
+  int pca_sample = 192;      ///< rows (evenly spaced) the principal directions are fitted on
+  int pca_iterations = 3;    ///< subspace iterations of the fit
+};
+
+/// Row-major float matrix (one point a row, contiguous).
+using RowMatrixXf = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+/// The lower-bound embedding e(x) (see the file comment).
+struct Projection {
+  Eigen::RowVectorXf mean;  ///< 1 by D
+  Eigen::MatrixXf basis;    ///< D by d, orthonormal columns
+  int dims() const { return static_cast<int>(basis.cols()); }
+  /// @param X  #N by D
+  /// @return   #N by d+1: Bᵀ(x − μ) then the residual norm
+  RowMatrixXf embed(const Eigen::MatrixXf& X) const {
+    if (X.cols() != mean.cols()) throw Error("", "nearest: embedding of points of another dimension");
+    const Eigen::Index d = basis.cols();
+    RowMatrixXf E(X.rows(), d + 1);
+    // Bᵀ(x − μ) = Bᵀx − Bᵀμ, without a centred copy of X.
+    E.leftCols(d).noalias() = X * basis;
+    E.leftCols(d).rowwise() -= mean * basis;
+    // ‖x − μ‖², one column at a time (vectorised over the rows).
+    Eigen::VectorXf total = Eigen::VectorXf::Zero(X.rows());
+    for (Eigen::Index j = 0; j < X.cols(); ++j) total.array() += (X.col(j).array() - mean(j)).square();
+    for (Eigen::Index i = 0; i < X.rows(); ++i) {
+      const float in = E.row(i).head(d).squaredNorm();
+      E(i, d) = std::sqrt(std::max(0.f, total(i) - in));
+    }
+    return E;
+  }
+};
+
+/// Fits the embedding's basis: the d leading principal directions of the
+/// rows of all sets (an evenly spaced sample of `sample` rows), by subspace
+/// iteration from a fixed start (deterministic).
+/// @param sets  #N_i by D matrices
+inline Projection fit_projection(const std::vector<const Eigen::MatrixXf*>& sets, int dims, int sample = 256,
+                                 int iterations = 3) {
+  Eigen::Index D = -1, N = 0;
+  for (const Eigen::MatrixXf* s : sets) {
+    if (D >= 0 && s->cols() != D) throw Error("", "nearest: the sets have different dimensions");
+    D = s->cols();
+    N += s->rows();
+  }
+  if (D <= 0) throw Error("", "nearest: no descriptor dimension");
+  Projection p;
+  const int d = std::clamp(dims, 1, static_cast<int>(D));
+  const Eigen::Index m = std::max<Eigen::Index>(1, std::min<Eigen::Index>(N, std::max(sample, d)));
+  Eigen::MatrixXf S(m, D);
+  for (Eigen::Index r = 0; r < m; ++r) {
+    Eigen::Index g = N > 0 ? (r * N) / m : 0, k = 0;  // global row → set
+    while (k + 1 < static_cast<Eigen::Index>(sets.size()) && g >= sets[static_cast<std::size_t>(k)]->rows())
+      g -= sets[static_cast<std::size_t>(k++)]->rows();
+    S.row(r) = N > 0 ? Eigen::RowVectorXf(sets[static_cast<std::size_t>(k)]->row(g)) : Eigen::RowVectorXf::Zero(D);
+  }
+  p.mean = S.colwise().mean();
+  S.rowwise() -= p.mean;
+  // Subspace iteration on SᵀS with a few extra columns, then Rayleigh–Ritz.
+  const int w = std::min(static_cast<int>(D), d + 8);
+  Eigen::MatrixXf Q(D, w);
+  for (Eigen::Index i = 0; i < D; ++i)
+    for (int j = 0; j < w; ++j) {
+      // A fixed pseudo-random start (splitmix64 of the entry's index), the same on every platform.
+      std::uint64_t z = 0x9E3779B97F4A7C15ULL * static_cast<std::uint64_t>(i * w + j + 1);
+      z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
+      z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
+      z ^= z >> 31;
+      Q(i, j) = static_cast<float>(static_cast<double>(z >> 11) * (2.0 / 9007199254740992.0) - 1.0);
+    }
+  for (int it = 0; it < std::max(1, iterations); ++it) {
+    const Eigen::MatrixXf Y = S.transpose() * (S * Q);
+    Eigen::HouseholderQR<Eigen::MatrixXf> qr(Y);
+    Q = qr.householderQ() * Eigen::MatrixXf::Identity(D, w);
+  }
+  const Eigen::MatrixXf SQ = S * Q;
+  const Eigen::MatrixXf small = SQ.transpose() * SQ;  // w by w
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXf> es(small);
+  // Eigenvalues ascending: the last d columns, largest first.
+  p.basis = Q * es.eigenvectors().rightCols(d).rowwise().reverse();
+  // Re-orthonormalise (float rounding) so that the bound holds tightly.
+  Eigen::HouseholderQR<Eigen::MatrixXf> qr(p.basis);
+  p.basis = qr.householderQ() * Eigen::MatrixXf::Identity(D, d);
+  return p;
+}
+
+/// The k nearest neighbours of each query: index (−1 when fewer than k
+/// points) and squared distance (ascending; +∞ for missing ones).
+struct Neighbors {
+  Eigen::MatrixXi index;     ///< #Q by k
+  Eigen::MatrixXf distance;  ///< #Q by k, squared Euclidean
+  Eigen::Index rows() const { return index.rows(); }
+};
+
+/// Work done by a search: queries answered and true (full-dimension)
+/// distances computed (brute force computes #queries × #data).
+struct NearestStatistics {
+  std::size_t queries = 0;
+  std::size_t evaluations = 0;
+};
+
+namespace detail {
+namespace match {
+
+/// nanoflann dataset over the rows of a row-major matrix.
+struct RowsAdaptor {
+  const RowMatrixXf* m = nullptr;
+  std::size_t kdtree_get_point_count() const { return static_cast<std::size_t>(m->rows()); }
+  float kdtree_get_pt(std::size_t i, std::size_t d) const {
+    return (*m)(static_cast<Eigen::Index>(i), static_cast<Eigen::Index>(d));
+  }
+  template <class BBOX>
+  bool kdtree_get_bbox(BBOX&) const { return false; }
+};
+
+inline float squared_distance(const float* a, const float* b, Eigen::Index D) {
+  return (Eigen::Map<const Eigen::VectorXf>(a, D) - Eigen::Map<const Eigen::VectorXf>(b, D)).squaredNorm();
+}
+
+/// nanoflann's L2_Simple_Adaptor, reading the rows through a raw pointer so
+/// that the leaf distances vectorise.
+struct RowsL2 {
+  using ElementType = float;
+  using DistanceType = float;
+  const float* base;
+  std::size_t stride;
+  explicit RowsL2(const RowsAdaptor& a) : base(a.m->data()), stride(static_cast<std::size_t>(a.m->cols())) {}
+  float evalMetric(const float* a, std::uint32_t b, std::size_t size) const {
+    return squared_distance(a, base + b * stride, static_cast<Eigen::Index>(size));
+  }
+  template <typename U, typename V>
+  float accum_dist(const U a, const V b, const std::size_t) const {
+    return (a - b) * (a - b);
+  }
+};
+
+using EmbeddingTree = nanoflann::KDTreeSingleIndexAdaptor<RowsL2, RowsAdaptor, -1, std::uint32_t>;
+
+/// Result set of the exact search: offered points (embedded distance, a lower
+/// bound) get their true distance computed; the worst distance used for
+/// pruning is the k-th best TRUE distance.
+struct RefiningResultSet {
+  using DistanceType = float;
+  const RowMatrixXf* data = nullptr;
+  const float* query = nullptr;
+  int k = 1;
+  std::vector<std::pair<float, std::uint32_t>> best;  // sorted ascending, size ≤ k
+  std::size_t evaluations = 0;
+  std::size_t size() const { return best.size(); }
+  bool full_set() const { return static_cast<int>(best.size()) == k; }
+  bool full() const { return full_set(); }
+  float worstDist() const {
+    return full_set() ? best.back().first : std::numeric_limits<float>::max();
+  }
+  bool addPoint(float lower_bound, std::uint32_t index) {
+    if (full_set() && lower_bound >= best.back().first) return true;  // stale worst distance in a leaf
+    ++evaluations;
+    const float d = squared_distance(query, data->row(index).data(), data->cols());
+    if (full_set() && d >= best.back().first) return true;
+    auto it = std::upper_bound(best.begin(), best.end(), std::make_pair(d, index),
+                               [](const std::pair<float, std::uint32_t>& a, const std::pair<float, std::uint32_t>& b) {
+                                 return a.first < b.first;
+                               });
+    best.insert(it, std::make_pair(d, index));
+    if (static_cast<int>(best.size()) > k) best.pop_back();
+    return true;
+  }
+};
+
+/// Result set of the exact "is any point closer than r?" query: true
+/// distances for the points whose lower bound is below r, stopping at the
+/// first one closer than r (other than `exclude`).
+struct CloserResultSet {
+  using DistanceType = float;
+  const RowMatrixXf* data = nullptr;
+  const float* query = nullptr;
+  float radius = 0;  // squared
+  std::uint32_t exclude = std::numeric_limits<std::uint32_t>::max();
+  bool found = false;
+  std::size_t evaluations = 0;
+  std::size_t size() const { return found ? 1 : 0; }
+  bool full() const { return true; }
+  float worstDist() const { return radius; }
+  bool addPoint(float lower_bound, std::uint32_t index) {
+    if (index == exclude || lower_bound >= radius) return true;
+    ++evaluations;
+    if (squared_distance(query, data->row(index).data(), data->cols()) < radius) {
+      found = true;
+      return false;  // answered: stop the search
+    }
+    return true;
+  }
+};
+
+}  // namespace match
+}  // namespace detail
+
+/// Descriptors ready for searching: the rows (row-major, contiguous) and
+/// their embeddings.
+struct EmbeddedPoints {
+  RowMatrixXf full;      ///< #N by D
+  RowMatrixXf embedded;  ///< #N by d+1 (Projection::embed)
+  Eigen::Index size() const { return full.rows(); }
+};
+
+inline EmbeddedPoints embed_points(const Eigen::MatrixXf& X, const Projection& projection) {
+  EmbeddedPoints e;
+  e.full = X;
+  e.embedded = projection.embed(X);
+  return e;
+}
+
+/// A searchable set of descriptors (the data rows), with its KD-tree over the
+/// lower-bound embedding.
+class NearestIndex {
+ public:
+  /// @param points  the data rows and their embeddings; must outlive the index
+  NearestIndex(const EmbeddedPoints& points, const NearestOptions& options = {}) : options_(options), points_(points) {
+    adaptor_.m = &points_.embedded;
+    if (points_.size() > 0) {
+      tree_ = std::make_unique<detail::match::EmbeddingTree>(
+          static_cast<int>(points_.embedded.cols()), adaptor_,
+          nanoflann::KDTreeSingleIndexAdaptorParams(static_cast<std::size_t>(std::max(1, options.leaf_size))));
+      tree_->buildIndex();
+    }
+  }
+  NearestIndex(const NearestIndex&) = delete;
+  NearestIndex& operator=(const NearestIndex&) = delete;
+
+  Eigen::Index size() const { return points_.size(); }
+
+  /// The k nearest data rows of every query row (see the file comment for the
+  /// two modes).
+  /// @param queries  #Q query rows, embedded with the same Projection
+  /// @param k        neighbours per query
+  /// @return #Q by k neighbours (indices into the data rows), nearest first
+  Neighbors search(const EmbeddedPoints& queries, int k) const {
+    const RowMatrixXf& full = points_.full;
+    if (queries.full.cols() != full.cols() || queries.embedded.cols() != points_.embedded.cols())
+      throw Error("", "nearest: queries of another dimension");
+    k = std::max(0, k);
+    const Eigen::Index Q = queries.size();
+    Neighbors out;
+    out.index = Eigen::MatrixXi::Constant(Q, k, -1);
+    out.distance = Eigen::MatrixXf::Constant(Q, k, std::numeric_limits<float>::infinity());
+    evaluations_ = 0;
+    if (k == 0 || full.rows() == 0) return out;
+    const int kk = std::min<int>(k, static_cast<int>(full.rows()));
+    const int m = std::min<int>(std::max(kk, options_.candidates), static_cast<int>(full.rows()));
+    std::vector<std::uint32_t> idx(static_cast<std::size_t>(m));
+    std::vector<float> dist(static_cast<std::size_t>(m));
+    std::vector<std::pair<float, std::uint32_t>> cand(static_cast<std::size_t>(m));
+    detail::match::RefiningResultSet rs;
+    rs.data = &full;
+    rs.k = kk;
+    for (Eigen::Index q = 0; q < Q; ++q) {
+      const float* qf = queries.full.row(q).data();
+      const float* qe = queries.embedded.row(q).data();
+      if (options_.exact) {
+        rs.query = qf;
+        rs.best.clear();
+        tree_->findNeighbors(rs, qe, nanoflann::SearchParams());
+        evaluations_ += rs.evaluations;
+        rs.evaluations = 0;
+        for (int j = 0; j < static_cast<int>(rs.best.size()); ++j) {
+          out.index(q, j) = static_cast<int>(rs.best[static_cast<std::size_t>(j)].second);
+          out.distance(q, j) = rs.best[static_cast<std::size_t>(j)].first;
+        }
+      } else {
+        // The m nearest in the embedding, re-ranked by their true distance.
+        nanoflann::KNNResultSet<float, std::uint32_t> knn(static_cast<std::size_t>(m));
+        knn.init(idx.data(), dist.data());
+        tree_->findNeighbors(knn, qe, nanoflann::SearchParams(32, options_.tree_eps));
+        const std::size_t got = knn.size();
+        for (std::size_t j = 0; j < got; ++j)
+          cand[j] = {detail::match::squared_distance(qf, full.row(idx[j]).data(), full.cols()), idx[j]};
+        evaluations_ += got;
+        const std::size_t take = std::min<std::size_t>(got, static_cast<std::size_t>(kk));
+        std::partial_sort(cand.begin(), cand.begin() + static_cast<std::ptrdiff_t>(take),
+                          cand.begin() + static_cast<std::ptrdiff_t>(got));
+        for (std::size_t j = 0; j < take; ++j) {
+          out.index(q, static_cast<Eigen::Index>(j)) = static_cast<int>(cand[j].second);
+          out.distance(q, static_cast<Eigen::Index>(j)) = cand[j].first;
+        }
+      }
+    }
+    return out;
+  }
+
+  /// Whether some data row other than `exclude` is strictly closer to query
+  /// row `q` than `radius2` (a squared distance). Exact: true distances are
+  /// computed for every row the embedding cannot rule out, up to the first
+  /// closer one.
+  bool any_closer(const EmbeddedPoints& queries, Eigen::Index q, float radius2, int exclude = -1) const {
+    if (points_.size() == 0) return false;
+    detail::match::CloserResultSet rs;
+    rs.data = &points_.full;
+    rs.query = queries.full.row(q).data();
+    rs.radius = radius2;
+    if (exclude >= 0) rs.exclude = static_cast<std::uint32_t>(exclude);
+    tree_->findNeighbors(rs, queries.embedded.row(q).data(), nanoflann::SearchParams(32, options_.exact ? 0.f : options_.tree_eps));
+    evaluations_ += rs.evaluations;
+    return rs.found;
+  }
+
+  /// Number of true (full-dimension) distances computed since the last search started.
+  std::size_t evaluations() const { return evaluations_; }
+
+ private:
+  NearestOptions options_;
+  const EmbeddedPoints& points_;
+  detail::match::RowsAdaptor adaptor_;
+  std::unique_ptr<detail::match::EmbeddingTree> tree_;
+  mutable std::size_t evaluations_ = 0;
+};
+
+/// The k nearest rows of `data` for every row of `queries` (a projection
+/// fitted on both, a KD-tree over the data).
+/// @param data     #N by D
+/// @param queries  #Q by D
+/// @return #Q by k
+inline Neighbors knn_search(const Eigen::MatrixXf& data, const Eigen::MatrixXf& queries, int k,
+                            const NearestOptions& options = {}) {
+  if (queries.cols() != data.cols()) throw Error("", "nearest: queries of another dimension");
+  if (data.rows() == 0 || queries.rows() == 0) {
+    Neighbors out;
+    out.index = Eigen::MatrixXi::Constant(queries.rows(), std::max(0, k), -1);
+    out.distance = Eigen::MatrixXf::Constant(queries.rows(), std::max(0, k), std::numeric_limits<float>::infinity());
+    return out;
+  }
+  const Projection p = fit_projection({&data, &queries}, options.projection_dims, options.pca_sample, options.pca_iterations);
+  const EmbeddedPoints d = embed_points(data, p), q = embed_points(queries, p);
+  return NearestIndex(d, options).search(q, k);
+}
+
+namespace detail {
+namespace match {
+
+/// Both sets minus their common mean: the same distances, smaller norms (less
+/// cancellation in ‖a‖² + ‖b‖² − 2 aᵀb).
+inline std::pair<Eigen::MatrixXf, Eigen::MatrixXf> centred(const Eigen::MatrixXf& a, const Eigen::MatrixXf& b) {
+  const Eigen::Index n = a.rows() + b.rows();
+  Eigen::RowVectorXd mean = Eigen::RowVectorXd::Zero(a.cols());
+  if (n > 0) mean = (a.cast<double>().colwise().sum() + b.cast<double>().colwise().sum()) / double(n);
+  const Eigen::RowVectorXf m = mean.cast<float>();
+  return {a.rowwise() - m, b.rowwise() - m};
+}
+
+}  // namespace match
+}  // namespace detail
+
+/// Exact k nearest neighbours by brute force: all squared distances from one
+/// matrix product, ‖a‖² + ‖b‖² − 2 aᵀb (after subtracting the common mean),
+/// then the distances of the k chosen recomputed directly (the reference the
+/// KD-tree is tested against; near-ties may be ordered by the product's
+/// rounding).
+/// @param data     #N by D
+/// @param queries  #Q by D
+/// @return #Q by k
+inline Neighbors knn_brute_force(const Eigen::MatrixXf& data, const Eigen::MatrixXf& queries, int k) {
+  if (queries.cols() != data.cols()) throw Error("", "nearest: queries of another dimension");
+  k = std::max(0, k);
+  Neighbors out;
+  out.index = Eigen::MatrixXi::Constant(queries.rows(), k, -1);
+  out.distance = Eigen::MatrixXf::Constant(queries.rows(), k, std::numeric_limits<float>::infinity());
+  if (k == 0 || data.rows() == 0) return out;
+  const auto [X, Q] = detail::match::centred(data, queries);
+  Eigen::MatrixXf G = -2.f * (X * Q.transpose());  // #N by #Q: one column per query
+  G.colwise() += X.rowwise().squaredNorm();
+  const Eigen::VectorXf qn = Q.rowwise().squaredNorm();
+  const int kk = std::min<int>(k, static_cast<int>(data.rows()));
+  std::vector<std::pair<float, int>> col(static_cast<std::size_t>(data.rows()));
+  for (Eigen::Index q = 0; q < queries.rows(); ++q) {
+    for (Eigen::Index i = 0; i < data.rows(); ++i)
+      col[static_cast<std::size_t>(i)] = {G(i, q) + qn(q), static_cast<int>(i)};
+    std::partial_sort(col.begin(), col.begin() + kk, col.end());
+    for (int j = 0; j < kk; ++j) col[static_cast<std::size_t>(j)].first = (X.row(col[static_cast<std::size_t>(j)].second) - Q.row(q)).squaredNorm();
+    std::sort(col.begin(), col.begin() + kk);
+    for (int j = 0; j < kk; ++j) {
+      out.index(q, j) = col[static_cast<std::size_t>(j)].second;
+      out.distance(q, j) = col[static_cast<std::size_t>(j)].first;
+    }
+  }
+  return out;
+}
+
+/// What the voting needs from descriptor space (SPEC §2.1).
+struct NearestSets {
+  Neighbors forward;                       ///< #ref by K: N(q), the K nearest targets of each reference keypoint
+  std::vector<std::pair<int, int>> mutual; ///< (reference, target) mutual nearest neighbours, by reference index
+};
+
+/// N(q) for every reference keypoint (NearestIndex::search over the targets)
+/// and the mutual nearest neighbours: q and its nearest target t = N(q)₀ are
+/// mutual when no other reference keypoint is closer to t than q. That is
+/// checked among the reference keypoints whose re-ranked candidates include t
+/// (a closer one missing there would need `candidates` targets nearer to it
+/// than t, in the embedding), and with `exact` or `verify_mutual` also by
+/// NearestIndex::any_closer.
+/// @param ref  #R by D reference descriptors
+/// @param tgt  #T by D target descriptors
+/// @param K    size of the compatible sets N(q)
+/// @param stats  optional: work done (forward searches and mutual checks)
+inline NearestSets nearest_sets(const Eigen::MatrixXf& ref, const Eigen::MatrixXf& tgt, int K,
+                                const NearestOptions& options = {}, NearestStatistics* stats = nullptr) {
+  if (ref.cols() != tgt.cols()) throw Error("", "nearest: the sets have different dimensions");
+  NearestSets s;
+  K = std::max(1, K);
+  if (ref.rows() == 0 || tgt.rows() == 0) {
+    s.forward.index = Eigen::MatrixXi::Constant(ref.rows(), K, -1);
+    s.forward.distance = Eigen::MatrixXf::Constant(ref.rows(), K, std::numeric_limits<float>::infinity());
+    return s;
+  }
+  const Projection p =
+      fit_projection({&ref, &tgt}, options.projection_dims, options.pca_sample, options.pca_iterations);
+  const EmbeddedPoints R = embed_points(ref, p), T = embed_points(tgt, p);
+  Neighbors wide;
+  {
+    const NearestIndex targets(T, options);
+    // All re-ranked candidates: N(q) is the first K; the rest serve the mutual check.
+    const Neighbors all = targets.search(R, options.exact ? K : std::max(K, options.candidates));
+    wide = all;
+    s.forward.index = all.index.leftCols(K);
+    s.forward.distance = all.distance.leftCols(K);
+    if (stats) {
+      stats->queries += static_cast<std::size_t>(R.size());
+      stats->evaluations += targets.evaluations();
+    }
+  }
+  // Per target t, the closest reference keypoint q among those that list t in
+  // their N(·): a mutual pair when t is q's nearest and (checked exactly, or
+  // within the lists) no other reference keypoint is closer to t.
+  std::vector<int> owner(static_cast<std::size_t>(tgt.rows()), -1);
+  std::vector<float> owner_distance(static_cast<std::size_t>(tgt.rows()), std::numeric_limits<float>::infinity());
+  for (Eigen::Index q = 0; q < ref.rows(); ++q)
+    for (Eigen::Index j = 0; j < wide.index.cols(); ++j) {
+      const int t = wide.index(q, j);
+      if (t < 0) continue;
+      if (wide.distance(q, j) < owner_distance[static_cast<std::size_t>(t)]) {
+        owner_distance[static_cast<std::size_t>(t)] = wide.distance(q, j);
+        owner[static_cast<std::size_t>(t)] = static_cast<int>(q);
+      }
+    }
+  std::unique_ptr<NearestIndex> refs;
+  if (options.exact || options.verify_mutual) refs = std::make_unique<NearestIndex>(R, options);
+  for (Eigen::Index t = 0; t < tgt.rows(); ++t) {
+    const int q = owner[static_cast<std::size_t>(t)];
+    if (q < 0 || s.forward.index(q, 0) != static_cast<int>(t)) continue;
+    if (refs && refs->any_closer(T, t, s.forward.distance(q, 0), q)) continue;
+    s.mutual.emplace_back(q, static_cast<int>(t));
+  }
+  if (stats && refs) {
+    stats->queries += static_cast<std::size_t>(T.size());
+    stats->evaluations += refs->evaluations();
+  }
+  std::sort(s.mutual.begin(), s.mutual.end());
+  return s;
+}
+
+/// nearest_sets by brute force (the reference of the tests and benchmark):
+/// all squared distances from ONE matrix product, ‖q‖² + ‖p‖² − 2 qᵀp (after
+/// subtracting the common mean), N(q) per reference and the nearest reference
+/// per target; the distances of N(q) are then recomputed directly.
+inline NearestSets nearest_sets_brute_force(const Eigen::MatrixXf& ref, const Eigen::MatrixXf& tgt, int K) {
+  if (ref.cols() != tgt.cols()) throw Error("", "nearest: the sets have different dimensions");
+  NearestSets s;
+  K = std::max(1, K);
+  const Eigen::Index R = ref.rows(), T = tgt.rows();
+  s.forward.index = Eigen::MatrixXi::Constant(R, K, -1);
+  s.forward.distance = Eigen::MatrixXf::Constant(R, K, std::numeric_limits<float>::infinity());
+  Eigen::VectorXi back_index = Eigen::VectorXi::Constant(T, -1);
+  Eigen::VectorXf back_distance = Eigen::VectorXf::Constant(T, std::numeric_limits<float>::infinity());
+  if (R == 0 || T == 0) return s;
+  const auto [A, B] = detail::match::centred(ref, tgt);
+  Eigen::MatrixXf G = -2.f * (B * A.transpose());  // #T by #R: one column per reference keypoint
+  G.colwise() += B.rowwise().squaredNorm();
+  G.rowwise() += A.rowwise().squaredNorm().transpose();
+  const int kk = std::min<int>(K, static_cast<int>(T));
+  std::vector<std::pair<float, int>> col(static_cast<std::size_t>(T));
+  for (Eigen::Index q = 0; q < R; ++q) {
+    const float* g = G.col(q).data();
+    for (Eigen::Index t = 0; t < T; ++t) {
+      col[static_cast<std::size_t>(t)] = {g[t], static_cast<int>(t)};
+      if (g[t] < back_distance(t)) {
+        back_distance(t) = g[t];
+        back_index(t) = static_cast<int>(q);
+      }
+    }
+    std::partial_sort(col.begin(), col.begin() + kk, col.end());
+    for (int j = 0; j < kk; ++j) {
+      s.forward.index(q, j) = col[static_cast<std::size_t>(j)].second;
+      s.forward.distance(q, j) = (A.row(q) - B.row(col[static_cast<std::size_t>(j)].second)).squaredNorm();
+    }
+  }
+  for (Eigen::Index q = 0; q < R; ++q) {
+    const int t = s.forward.index(q, 0);
+    if (t >= 0 && back_index(t) == static_cast<int>(q)) s.mutual.emplace_back(static_cast<int>(q), t);
+  }
+  return s;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/match/nearest.hpp ----
+// ---- begin lpuppet/match/voting.hpp ----
+/// @file voting.hpp
+/// Correspondence voting (SPEC §2.1, paper §4.1 and Algorithm 1, after
+/// Lipman & Funkhouser 2009): similarity transforms proposed by random pairs
+/// of mutual nearest neighbours vote for every compatible pair they align.
+///
+/// For `rounds` rounds:
+/// 1. draw q1, q2 ∈ Q_0 whose mutual-nearest partners are p1, p2 ∈ Q_i, with
+///    δl < ‖q1 − q2‖ < δu (uniformly among all such ordered pairs);
+/// 2. T = the similarity (rotation, uniform scale, translation) with p_k = T q_k;
+/// 3. for every compatible pair q ∈ Q_0, p ∈ N(q) (the K nearest targets in
+///    descriptor space): w_I(q,p) = clamp((δu − ‖Tq − p‖)/(δu − δl), 0, 1)   (paper eq. 1);
+/// 4. D_I = (1/Z) Σ w_I ‖p − Tq‖, D_F = (1/Z) Σ w_I ‖F(p) − F(q)‖, Z = Σ w_I   (eqs. 2, 3),
+///    w_T = exp(−D_I²/σ_I²) · exp(−D_F²/σ_F²)                                  (eq. 4);
+/// 5. ω(q,p) += w_T · w_I(q,p) for every compatible pair.
+///
+/// Steps 4 and 5 as written are MatchOptions::paper(). The defaults differ in
+/// two marked [choice]s (VoteScore::aligned_fraction, VoteKernel::sharpened)
+/// that tests/match/voting.cpp and bench/bench_match.cpp measure against it:
+/// the paper's words ("votes proportional to the fraction of the puppet that
+/// aligned well") rather than its eq. 4, and votes that prefer the nearest of
+/// several compatible targets within δl.
+///
+/// corr(q) = argmax_{p ∈ N(q)} ω(q,p) and its confidence ω(q, corr q) / max ω.
+/// ω is sparse: only the #Q_0 × K compatible pairs are stored.
+///
+/// Determinism: the rounds are cut into `blocks` fixed blocks, block b drawing
+/// from its own std::mt19937_64 seeded from (seed, b) and accumulating its own
+/// ω; the blocks are summed in order. The output depends on the inputs and
+/// the seed only, not on the thread count.
+#include <random>
+
+
+namespace lpuppet {
+
+/// The score w_T of a round (MatchOptions::score).
+enum class VoteScore {
+  /// SPEC §2.1 / paper eq. 4 literally: w_T = exp(−D_I²/σ_I²) · exp(−D_F²/σ_F²).
+  /// As D_I averages over every pair within δu, a transform that aligns
+  /// nothing but its own quadruplet (D_I = 0) outscores one that aligns a
+  /// whole body part (D_I ≈ 3–4 σ_I with dense keypoints) by orders of
+  /// magnitude; see tests/match/voting.cpp for what that costs.
+  paper,
+  /// [choice] "votes proportional to the fraction of the puppet that aligned
+  /// well" (paper §4.1, in words): w_T = A · exp(−D_F²/σ_F²) with
+  /// A = (1/#Q_0) Σ_q max_{p ∈ N(q)} exp(−‖Tq − p‖²/σ_I²), the soft fraction of
+  /// reference keypoints that T brings within about σ_I of a compatible target.
+  aligned_fraction,
+};
+
+/// What a round adds to ω(q,p) (MatchOptions::kernel), times w_T.
+enum class VoteKernel {
+  /// SPEC §2.1 step 5 literally: w_I(q,p), flat (= 1) up to δl = 2 % D.
+  paper,
+  /// [choice] w_I(q,p) · exp(−‖Tq − p‖²/σ_I²): among compatible targets within
+  /// δl of Tq the nearest gets the vote, so that corr(q) is precise to about
+  /// σ_I rather than δl.
+  sharpened,
+};
+
+struct MatchOptions {
+  int K = 5;                      ///< |N(q)|, compatible targets per reference keypoint (SPEC §2.1 [choice])
+  int rounds = 8000;              ///< votes cast (SPEC §2.1, paper §4.1)
+  double delta_lower = 0.02;      ///< δl, fraction of D
+  double delta_upper = 0.10;      ///< δu, fraction of D
+  double sigma_I = 0.01;          ///< σ_I, fraction of D
+  double sigma_F2_per_dim = 0.1;  ///< σ_F² = sigma_F2_per_dim · dim F (29.8 for 298 dimensions)
+  VoteScore score = VoteScore::aligned_fraction;  ///< w_T [choice; VoteScore::paper is SPEC's eq. 4]
+  VoteKernel kernel = VoteKernel::sharpened;      ///< per-pair vote [choice; VoteKernel::paper is SPEC's]
+  std::uint64_t seed = 0;         ///< seed of the random draws
+  int blocks = 16;                ///< fixed blocks of rounds, each with its own generator
+  int threads = 1;                ///< threads the blocks run on (does not change the result)
+  NearestOptions nearest;         ///< descriptor-space search
+
+  /// SPEC §2.1 word for word (eq. 4 and step 5 as written).
+  static MatchOptions paper() {
+    MatchOptions o;
+    o.score = VoteScore::paper;
+    o.kernel = VoteKernel::paper;
+    return o;
+  }
+};
+
+/// Restriction of matching to layers (SPEC §2.1, from the second iteration
+/// on): reference keypoints of layer l are matched only to target keypoints
+/// inside the soft mask of layer l.
+struct LayerRestriction {
+  std::vector<int> ref_layer;        ///< per reference keypoint its layer; −1: unrestricted
+  std::vector<Mask> target_masks;    ///< per layer, W by H over the target frame: inside where >= 128
+};
+
+struct MatchResult {
+  /// Per reference keypoint: corr(q), a target keypoint index (−1 when N(q) is empty).
+  std::vector<int> corr;
+  /// Per reference keypoint: ω(q, corr q) / max ω, in [0, 1].
+  std::vector<double> confidence;
+  /// #ref by K: N(q), target keypoint indices, nearest first (−1 where fewer).
+  Eigen::MatrixXi compatible;
+  /// #ref by K: ω(q, N(q)_j), the sparse correspondence matrix.
+  Eigen::MatrixXd omega;
+  /// #ref by K: ‖F(p) − F(q)‖ of the compatible pairs (+∞ where none).
+  Eigen::MatrixXf feature_distance;
+  /// (reference, target) mutual nearest neighbours (within their layer).
+  std::vector<std::pair<int, int>> mutual;
+  /// Rounds that found a quadruplet (0 when no two mutual pairs satisfy δl < ‖q1 − q2‖ < δu).
+  int rounds_cast = 0;
+  /// Raw nearest neighbour of each reference keypoint, N(q)_0 (before voting).
+  std::vector<int> nearest() const {
+    std::vector<int> n(static_cast<std::size_t>(compatible.rows()), -1);
+    for (Eigen::Index q = 0; q < compatible.rows(); ++q)
+      if (compatible.cols() > 0) n[static_cast<std::size_t>(q)] = compatible(q, 0);
+    return n;
+  }
+};
+
+namespace detail {
+namespace match {
+
+/// splitmix64: decorrelated seeds for the blocks.
+inline std::uint64_t mix_seed(std::uint64_t seed, std::uint64_t block) {
+  std::uint64_t z = seed + 0x9E3779B97F4A7C15ULL * (block + 1);
+  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
+  z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
+  return z ^ (z >> 31);
+}
+
+/// Uniform integer in [0, n) from one draw (the same on every platform, unlike
+/// std::uniform_int_distribution; the modulo bias is below 2⁻⁴⁰ for n < 2²⁴).
+inline std::uint64_t draw_below(std::mt19937_64& rng, std::uint64_t n) { return rng() % n; }
+
+}  // namespace match
+}  // namespace detail
+
+/// Algorithm 1 on given compatible sets and mutual nearest neighbours.
+/// @param ref_pos     #ref reference keypoint positions
+/// @param tgt_pos     #tgt target keypoint positions
+/// @param compatible  #ref by K, N(q) as target indices (−1 where none)
+/// @param feature_distance  #ref by K, ‖F(p) − F(q)‖ of those pairs
+/// @param mutual      (reference, target) mutual nearest neighbours
+/// @param D           the character's size (bounding-box diagonal), pixels
+/// @param dims        dim F, for σ_F²
+/// @return ω, #ref by K; `rounds_cast` receives the rounds that found a quadruplet
+inline Eigen::MatrixXd vote(const std::vector<Vec2d>& ref_pos, const std::vector<Vec2d>& tgt_pos,
+                            const Eigen::MatrixXi& compatible, const Eigen::MatrixXf& feature_distance,
+                            const std::vector<std::pair<int, int>>& mutual, double D, int dims,
+                            const MatchOptions& o, int* rounds_cast = nullptr) {
+  const Eigen::Index R = compatible.rows(), K = compatible.cols();
+  if (static_cast<Eigen::Index>(ref_pos.size()) != R || feature_distance.rows() != R || feature_distance.cols() != K)
+    throw Error("", "voting: inconsistent sizes");
+  Eigen::MatrixXd omega = Eigen::MatrixXd::Zero(R, K);
+  if (rounds_cast) *rounds_cast = 0;
+  const double dl = o.delta_lower * D, du = o.delta_upper * D;
+  const double sigma_I2 = (o.sigma_I * D) * (o.sigma_I * D);
+  const double sigma_F2 = o.sigma_F2_per_dim * dims;
+  if (!(du > dl) || !(sigma_I2 > 0) || !(sigma_F2 > 0)) throw Error("", "voting: bad δl, δu, σ_I or σ_F");
+
+  // Compatible pairs as R by K arrays (column j holds the j-th compatible
+  // target of every q, contiguous), so that a round is a few vectorised
+  // passes. Empty slots get a target position no transform reaches.
+  const Eigen::Index P = R * K;
+  Eigen::ArrayXf QX(R), QY(R);
+  Eigen::ArrayXXf PX(R, K), PY(R, K), FD(R, K);
+  for (Eigen::Index q = 0; q < R; ++q) {
+    QX(q) = static_cast<float>(ref_pos[static_cast<std::size_t>(q)].x());
+    QY(q) = static_cast<float>(ref_pos[static_cast<std::size_t>(q)].y());
+    for (Eigen::Index j = 0; j < K; ++j) {
+      const int t = compatible(q, j);
+      if (t < 0 || t >= static_cast<int>(tgt_pos.size())) {
+        PX(q, j) = PY(q, j) = 1e15f;
+        FD(q, j) = 0;
+      } else {
+        PX(q, j) = static_cast<float>(tgt_pos[static_cast<std::size_t>(t)].x());
+        PY(q, j) = static_cast<float>(tgt_pos[static_cast<std::size_t>(t)].y());
+        FD(q, j) = feature_distance(q, j);
+      }
+    }
+  }
+
+  // Valid quadruplets: ordered pairs (a, b) of mutual pairs with δl < ‖q_a − q_b‖ < δu,
+  // drawn uniformly through prefix sums over a.
+  const std::size_t M = mutual.size();
+  std::vector<std::vector<int>> partners(M);
+  std::vector<std::uint64_t> prefix(M + 1, 0);
+  for (std::size_t a = 0; a < M; ++a) {
+    const Vec2d& qa = ref_pos[static_cast<std::size_t>(mutual[a].first)];
+    for (std::size_t b = 0; b < M; ++b) {
+      if (a == b) continue;
+      const double d = (ref_pos[static_cast<std::size_t>(mutual[b].first)] - qa).norm();
+      if (d > dl && d < du) partners[a].push_back(static_cast<int>(b));
+    }
+    prefix[a + 1] = prefix[a] + partners[a].size();
+  }
+  const std::uint64_t total = prefix[M];
+  if (total == 0 || o.rounds <= 0) return omega;
+
+  const int blocks = std::max(1, std::min(o.blocks, o.rounds));
+  std::vector<Eigen::MatrixXd> block_omega(static_cast<std::size_t>(blocks));
+  std::vector<int> block_cast(static_cast<std::size_t>(blocks), 0);
+  std::vector<std::size_t> pair_q(static_cast<std::size_t>(P));  // q of pair index j·R + q
+  for (Eigen::Index i = 0; i < P; ++i) pair_q[static_cast<std::size_t>(i)] = static_cast<std::size_t>(i % R);
+  const float du2 = static_cast<float>(du * du), g_cut2 = static_cast<float>(16 * sigma_I2);
+  const bool sharpened = o.kernel == VoteKernel::sharpened;
+  const float du_f = static_cast<float>(du), inv_band = static_cast<float>(1.0 / (du - dl));
+  const float inv_sigma_I2 = static_cast<float>(1.0 / sigma_I2);
+  parallel_for_chunks(blocks, o.threads, [&](int b) {
+    std::mt19937_64 rng(detail::match::mix_seed(o.seed, static_cast<std::uint64_t>(b)));
+    Eigen::ArrayXXd w = Eigen::ArrayXXd::Zero(R, K);  // this block's ω
+    Eigen::ArrayXf TX(R), TY(R);
+    Eigen::ArrayXXf E2(R, K);
+    std::vector<int> hit(static_cast<std::size_t>(P) + 1);  // pairs with ‖Tq − p‖ < δu
+    std::vector<int> near_index(static_cast<std::size_t>(P) + 1);  // pairs within 4 σ_I
+    Eigen::ArrayXf HE2(P), HFD(P), HE(P), HW(P), NE2(P), NG(P);
+    std::vector<float> best(static_cast<std::size_t>(R), 0.f);  // per q: max of exp(−‖Tq − p‖²/σ_I²)
+    const long r0 = static_cast<long>(o.rounds) * b / blocks, r1 = static_cast<long>(o.rounds) * (b + 1) / blocks;
+    int cast = 0;
+    for (long r = r0; r < r1; ++r) {
+      // 1. The quadruplet.
+      const std::uint64_t u = detail::match::draw_below(rng, total);
+      const std::size_t a = static_cast<std::size_t>(std::upper_bound(prefix.begin(), prefix.end(), u) - prefix.begin() - 1);
+      const std::size_t bb = static_cast<std::size_t>(partners[a][static_cast<std::size_t>(u - prefix[a])]);
+      const Vec2d q1 = ref_pos[static_cast<std::size_t>(mutual[a].first)], q2 = ref_pos[static_cast<std::size_t>(mutual[bb].first)];
+      const Vec2d p1 = tgt_pos[static_cast<std::size_t>(mutual[a].second)], p2 = tgt_pos[static_cast<std::size_t>(mutual[bb].second)];
+      // 2. T(q) = p1 + c (q − q1) with c = (p2 − p1)/(q2 − q1) as complex numbers:
+      //    a rotation by arg c and a scale |c| (no reflection).
+      const double ex = q2.x() - q1.x(), ey = q2.y() - q1.y(), n2 = ex * ex + ey * ey;
+      const double fx = p2.x() - p1.x(), fy = p2.y() - p1.y();
+      const double cr = (fx * ex + fy * ey) / n2, ci = (fy * ex - fx * ey) / n2;
+      const float ca = static_cast<float>(cr), cb = static_cast<float>(ci);
+      const float X0 = static_cast<float>(p1.x() - (cr * q1.x() - ci * q1.y()));
+      const float Y0 = static_cast<float>(p1.y() - (ci * q1.x() + cr * q1.y()));
+      ++cast;
+      // 3. ‖Tq − p‖² of every compatible pair (vectorised), then the pairs
+      //    within δu (w_I > 0, eq. 1), collected without branches.
+      TX = ca * QX - cb * QY + X0;
+      TY = cb * QX + ca * QY + Y0;
+      for (Eigen::Index j = 0; j < K; ++j) E2.col(j) = (TX - PX.col(j)).square() + (TY - PY.col(j)).square();
+      const float* e2 = E2.data();
+      Eigen::Index n = 0, nn = 0;
+      for (Eigen::Index i = 0; i < P; ++i) {  // branch-free: the slot is written, n advances on a hit
+        hit[static_cast<std::size_t>(n)] = static_cast<int>(i);
+        n += e2[i] < du2 ? 1 : 0;
+      }
+      // 4. Z, D_I, D_F (eqs. 2, 3) over those pairs (gathered, then vectorised).
+      for (Eigen::Index h = 0; h < n; ++h) {
+        const int i = hit[static_cast<std::size_t>(h)];
+        HE2(h) = e2[i];
+        HFD(h) = FD.data()[i];
+        near_index[static_cast<std::size_t>(nn)] = static_cast<int>(h);
+        nn += e2[i] < g_cut2 ? 1 : 0;
+      }
+      HE.head(n) = HE2.head(n).sqrt();
+      HW.head(n) = ((du_f - HE.head(n)) * inv_band).min(1.f);
+      const double Z = HW.head(n).sum();
+      if (!(Z > 0)) continue;
+      const double DF = (HW.head(n) * HFD.head(n)).sum() / Z;
+      // exp(−‖Tq − p‖²/σ_I²) of the pairs within 4 σ_I (beyond, it is below 1.2e-7 and taken as 0).
+      for (Eigen::Index h = 0; h < nn; ++h) NE2(h) = HE2(near_index[static_cast<std::size_t>(h)]);
+      NG.head(nn) = (NE2.head(nn) * -inv_sigma_I2).exp();
+      double score;
+      if (o.score == VoteScore::paper) {
+        const double DI = (HW.head(n) * HE.head(n)).sum() / Z;
+        score = std::exp(-DI * DI / sigma_I2);
+      } else {
+        // A = (1/#Q_0) Σ_q max_{p ∈ N(q)} exp(−‖Tq − p‖²/σ_I²).
+        double A = 0;
+        for (Eigen::Index h = 0; h < nn; ++h) {
+          float& m = best[pair_q[static_cast<std::size_t>(hit[static_cast<std::size_t>(near_index[static_cast<std::size_t>(h)])])]];
+          if (NG(h) > m) {
+            A += NG(h) - m;
+            m = NG(h);
+          }
+        }
+        for (Eigen::Index h = 0; h < nn; ++h)
+          best[pair_q[static_cast<std::size_t>(hit[static_cast<std::size_t>(near_index[static_cast<std::size_t>(h)])])]] = 0.f;
+        score = A / double(R);
+      }
+      const double wT = score * std::exp(-DF * DF / sigma_F2);  // eq. 4 (or its [choice])
+      // 5. Votes: ω(q,p) += w_T · w_I(q,p) (· exp(−‖Tq − p‖²/σ_I²) with the sharpened kernel).
+      if (sharpened) {
+        for (Eigen::Index h = 0; h < nn; ++h) {
+          const int k = near_index[static_cast<std::size_t>(h)];
+          w.data()[hit[static_cast<std::size_t>(k)]] += wT * (HW(k) * NG(h));
+        }
+      } else {
+        for (Eigen::Index h = 0; h < n; ++h) w.data()[hit[static_cast<std::size_t>(h)]] += wT * HW(h);
+      }
+    }
+    block_omega[static_cast<std::size_t>(b)] = w.matrix();
+    block_cast[static_cast<std::size_t>(b)] = cast;
+  });
+  int cast = 0;
+  for (int b = 0; b < blocks; ++b) {
+    omega += block_omega[static_cast<std::size_t>(b)];
+    cast += block_cast[static_cast<std::size_t>(b)];
+  }
+  if (rounds_cast) *rounds_cast = cast;
+  return omega;
+}
+
+namespace detail {
+namespace match {
+
+/// corr(q) and confidence from ω (ties: the nearer in descriptor space).
+inline void finish_result(MatchResult& m) {
+  const Eigen::Index R = m.compatible.rows(), K = m.compatible.cols();
+  m.corr.assign(static_cast<std::size_t>(R), -1);
+  m.confidence.assign(static_cast<std::size_t>(R), 0.0);
+  const double max_omega = m.omega.size() > 0 ? m.omega.maxCoeff() : 0.0;
+  for (Eigen::Index q = 0; q < R; ++q) {
+    int best = -1;
+    for (Eigen::Index j = 0; j < K; ++j) {
+      if (m.compatible(q, j) < 0) continue;
+      if (best < 0 || m.omega(q, j) > m.omega(q, best)) best = static_cast<int>(j);
+    }
+    if (best < 0) continue;
+    m.corr[static_cast<std::size_t>(q)] = m.compatible(q, best);
+    m.confidence[static_cast<std::size_t>(q)] = max_omega > 0 ? m.omega(q, best) / max_omega : 0.0;
+  }
+}
+
+}  // namespace match
+}  // namespace detail
+
+/// Sparse correspondence between two keypoint sets (SPEC §2.1): compatible
+/// sets N(q) and mutual nearest neighbours in descriptor space (nearest.hpp),
+/// then voting.
+/// @param ref       #R reference keypoints
+/// @param ref_desc  #R by dim F, normalised jointly with tgt_desc (normalize_jointly)
+/// @param tgt       #T target keypoints
+/// @param tgt_desc  #T by dim F
+/// @param D         the character's size in pixels (the reference's bounding-box diagonal)
+/// @param layers    optional restriction to layers (null: none)
+inline MatchResult match_keypoints(const std::vector<Keypoint>& ref, const Eigen::MatrixXf& ref_desc,
+                                   const std::vector<Keypoint>& tgt, const Eigen::MatrixXf& tgt_desc, double D,
+                                   const MatchOptions& o = {}, const LayerRestriction* layers = nullptr) {
+  const Eigen::Index R = static_cast<Eigen::Index>(ref.size()), T = static_cast<Eigen::Index>(tgt.size());
+  if (ref_desc.rows() != R || tgt_desc.rows() != T) throw Error("", "match: one descriptor row per keypoint expected");
+  if (ref_desc.cols() != tgt_desc.cols()) throw Error("", "match: descriptors of different dimensions");
+  if (!(D > 0)) throw Error("", "match: the character size D must be positive");
+  const int K = std::max(1, o.K);
+  MatchResult m;
+  m.compatible = Eigen::MatrixXi::Constant(R, K, -1);
+  m.feature_distance = Eigen::MatrixXf::Constant(R, K, std::numeric_limits<float>::infinity());
+
+  // Groups of reference keypoints with their candidate targets.
+  std::vector<std::vector<int>> group_ref, group_tgt;
+  if (!layers) {
+    group_ref.emplace_back(static_cast<std::size_t>(R));
+    for (Eigen::Index i = 0; i < R; ++i) group_ref[0][static_cast<std::size_t>(i)] = static_cast<int>(i);
+    group_tgt.emplace_back(static_cast<std::size_t>(T));
+    for (Eigen::Index i = 0; i < T; ++i) group_tgt[0][static_cast<std::size_t>(i)] = static_cast<int>(i);
+  } else {
+    if (static_cast<Eigen::Index>(layers->ref_layer.size()) != R)
+      throw Error("", "match: one layer per reference keypoint expected");
+    const int L = static_cast<int>(layers->target_masks.size());
+    group_ref.resize(static_cast<std::size_t>(L) + 1);
+    group_tgt.resize(static_cast<std::size_t>(L) + 1);
+    for (Eigen::Index i = 0; i < R; ++i) {
+      const int l = layers->ref_layer[static_cast<std::size_t>(i)];
+      if (l >= L) throw Error("", "match: a reference keypoint's layer has no target mask");
+      group_ref[static_cast<std::size_t>(l + 1)].push_back(static_cast<int>(i));
+    }
+    for (Eigen::Index t = 0; t < T; ++t) group_tgt[0].push_back(static_cast<int>(t));
+    for (int l = 0; l < L; ++l) {
+      const Mask& mk = layers->target_masks[static_cast<std::size_t>(l)];
+      for (Eigen::Index t = 0; t < T; ++t) {
+        const int x = static_cast<int>(std::lround(tgt[static_cast<std::size_t>(t)].pos.x()));
+        const int y = static_cast<int>(std::lround(tgt[static_cast<std::size_t>(t)].pos.y()));
+        if (mk.contains(x, y) && opaque(mk, x, y)) group_tgt[static_cast<std::size_t>(l + 1)].push_back(static_cast<int>(t));
+      }
+    }
+  }
+  for (std::size_t g = 0; g < group_ref.size(); ++g) {
+    const std::vector<int>& gr = group_ref[g];
+    const std::vector<int>& gt = group_tgt[g];
+    if (gr.empty() || gt.empty()) continue;
+    Eigen::MatrixXf Fr(static_cast<Eigen::Index>(gr.size()), ref_desc.cols());
+    Eigen::MatrixXf Ft(static_cast<Eigen::Index>(gt.size()), tgt_desc.cols());
+    for (std::size_t i = 0; i < gr.size(); ++i) Fr.row(static_cast<Eigen::Index>(i)) = ref_desc.row(gr[i]);
+    for (std::size_t i = 0; i < gt.size(); ++i) Ft.row(static_cast<Eigen::Index>(i)) = tgt_desc.row(gt[i]);
+    const NearestSets s = nearest_sets(Fr, Ft, K, o.nearest);
+    for (std::size_t i = 0; i < gr.size(); ++i)
+      for (int j = 0; j < K && j < s.forward.index.cols(); ++j) {
+        const int t = s.forward.index(static_cast<Eigen::Index>(i), j);
+        if (t < 0) continue;
+        m.compatible(gr[i], j) = gt[static_cast<std::size_t>(t)];
+        m.feature_distance(gr[i], j) = std::sqrt(s.forward.distance(static_cast<Eigen::Index>(i), j));
+      }
+    for (const auto& mu : s.mutual) m.mutual.emplace_back(gr[static_cast<std::size_t>(mu.first)], gt[static_cast<std::size_t>(mu.second)]);
+  }
+  std::sort(m.mutual.begin(), m.mutual.end());
+
+  std::vector<Vec2d> rp(static_cast<std::size_t>(R)), tp(static_cast<std::size_t>(T));
+  for (Eigen::Index i = 0; i < R; ++i) rp[static_cast<std::size_t>(i)] = ref[static_cast<std::size_t>(i)].pos;
+  for (Eigen::Index i = 0; i < T; ++i) tp[static_cast<std::size_t>(i)] = tgt[static_cast<std::size_t>(i)].pos;
+  m.omega = vote(rp, tp, m.compatible, m.feature_distance, m.mutual, D, static_cast<int>(ref_desc.cols()), o, &m.rounds_cast);
+  detail::match::finish_result(m);
+  return m;
+}
+
+struct ImageMatchOptions {
+  KeypointOptions keypoints;
+  DescriptorOptions descriptors;
+  MatchOptions match;
+};
+
+/// Everything of the sparse step on two images.
+struct ImageMatch {
+  std::vector<Keypoint> ref, tgt;      ///< keypoints
+  Eigen::MatrixXf ref_desc, tgt_desc;  ///< descriptors, normalised jointly (#ref by 298, #tgt by 298)
+  double diagonal = 0;                 ///< D of the reference (δl, δu, σ_I)
+  double target_diagonal = 0;          ///< D used for the target's radii
+  MatchResult result;
+};
+
+/// Detect → describe → normalise jointly → match, on a reference and a target image.
+/// Radii: D of the reference is its bounding-box diagonal (unless
+/// options.keypoints.diagonal is set); the target's radii use
+/// D·√(area_target / area_reference) [choice: a pose changes the bounding box
+/// of an articulated character but hardly its area], so that both images are
+/// described at the same scale.
+/// @param ref_rgb, ref_mask  the reference f_0 (W by H by 3, W by H)
+/// @param tgt_rgb, tgt_mask  the target frame
+/// @param ref_layers   optional: per reference pixel its layer (−1 none); with target_masks, restricts matching
+/// @param target_masks optional: per layer the target's soft mask
+inline ImageMatch match_images(const ImageF& ref_rgb, const Mask& ref_mask, const ImageF& tgt_rgb, const Mask& tgt_mask,
+                               const ImageMatchOptions& o = {}, const LabelImage* ref_layers = nullptr,
+                               const std::vector<Mask>* target_masks = nullptr) {
+  ImageMatch out;
+  const CharacterImage ri = prepare_character(ref_rgb, ref_mask, o.keypoints);
+  KeypointOptions tk = o.keypoints;
+  int tgt_area = 0;
+  for (int y = 0; y < tgt_mask.height; ++y)
+    for (int x = 0; x < tgt_mask.width; ++x) tgt_area += opaque(tgt_mask, x, y);
+  if (tgt_area == 0) throw Error("", "match: the target mask has no opaque pixel");
+  tk.diagonal = ri.diagonal * std::sqrt(double(tgt_area) / double(ri.opaque_count));
+  const CharacterImage ti = prepare_character(tgt_rgb, tgt_mask, tk);
+  out.diagonal = ri.diagonal;
+  out.target_diagonal = ti.diagonal;
+  out.ref = detect_keypoints(ri, o.keypoints);
+  out.tgt = detect_keypoints(ti, tk);
+  out.ref_desc = describe_keypoints(ri, out.ref, o.descriptors);
+  out.tgt_desc = describe_keypoints(ti, out.tgt, o.descriptors);
+  normalize_jointly({&out.ref_desc, &out.tgt_desc});
+  LayerRestriction lr;
+  const bool restrict_layers = ref_layers && target_masks;
+  if (restrict_layers) {
+    lr.target_masks = *target_masks;
+    for (const Keypoint& k : out.ref) {
+      const int x = static_cast<int>(std::lround(k.pos.x())), y = static_cast<int>(std::lround(k.pos.y()));
+      lr.ref_layer.push_back(ref_layers->contains(x, y) ? (*ref_layers)(x, y) : -1);
+    }
+  }
+  out.result = match_keypoints(out.ref, out.ref_desc, out.tgt, out.tgt_desc, out.diagonal, o.match,
+                               restrict_layers ? &lr : nullptr);
+  return out;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/match/voting.hpp ----
+
+// segment: max-flow, α-expansion, layer segmentation, soft masks (SPEC §2.3–2.4)
+// ---- begin lpuppet/segment/alpha_expansion.hpp ----
+/// @file alpha_expansion.hpp
+/// Multi-label energy minimisation by α-expansion (Boykov, Veksler & Zabih,
+/// "Fast approximate energy minimization via graph cuts", PAMI 23(11), 2001):
+///
+///     E(f) = Σ_p D_p(f_p) + Σ_(p,q) w_pq V(f_p, f_q)
+///
+/// with a metric V (Potts by default). An α-expansion move lets every node
+/// either keep its label or take α; the best such move is a minimum cut
+/// (MaxFlow), the binary energy being submodular when V is a metric
+/// (Kolmogorov & Zabih, PAMI 2004, whose construction is used here: no
+/// auxiliary nodes). Moves are cycled over the labels until none improves;
+/// the result is within a factor 2 max V / min V of the global minimum
+/// (2 for Potts).
+///
+/// For images: the graph of one move holds only the nodes that may change in
+/// it (in the band, not labelled α, α allowed), every other node's pairwise
+/// terms become unary terms of its free neighbours, and the graph's memory
+/// is reused from move to move and from call to call.
+
+// ---- begin lpuppet/segment/maxflow.hpp ----
+/// @file maxflow.hpp
+/// Max-flow / min-cut on a directed graph with two terminals by the
+/// augmenting-path algorithm of Boykov & Kolmogorov, "An experimental
+/// comparison of min-cut/max-flow algorithms for energy minimization in
+/// vision", PAMI 26(9), 2004: two search trees S and T grow from the source
+/// and the sink, an arc joining them closes an augmenting path, saturated tree
+/// arcs leave orphans, and the orphans are re-adopted (or freed) instead of
+/// growing the trees from scratch.
+///
+/// The interface follows the authors' `Graph` class: add_nodes, add_tedge,
+/// add_edge, maxflow, what_segment. After a maxflow() the terminal
+/// capacities may be changed (add_tedge) and maxflow(true) continues from the
+/// current flow and search trees (the authors' tree reuse; Kohli & Torr,
+/// "Efficiently solving dynamic Markov random fields using graph cuts", ICCV
+/// 2005); edges added after a maxflow() keep the flow but rebuild the trees.
+
+namespace lpuppet {
+
+/// Max-flow / min-cut with capacities of type Cap (a signed integer or a
+/// floating-point type).
+///
+/// Terminal capacities are energies: add_tedge(i, a, b) makes "i on the sink
+/// side" cost a and "i on the source side" cost b; only a - b is stored, the
+/// rest is a constant of every cut (so negative values are allowed). Edge
+/// capacities must be non-negative. For floating point an arc counts as
+/// saturated when its residual is at most epsilon() (by default 64 machine
+/// epsilons times the largest capacity seen), so the returned cut exceeds the
+/// flow by at most a few epsilons per cut arc.
+///
+/// Memory: the arcs are kept in pairs as they are added (sister of arc a is
+/// a ^ 1), each in a list of its tail: 32 bytes per edge and 32 per node for
+/// double, as the authors' Graph. clear() keeps the memory for the next graph
+/// (on a fresh object most of the build time is the system handing out new
+/// memory).
+///
+/// Example:
+///
+///     MaxFlow<double> g(2, 1);
+///     g.add_nodes(2);
+///     g.add_tedge(0, 3, 1);      // s->0: 3, 0->t: 1
+///     g.add_tedge(1, 0, 4);      // 1->t: 4
+///     g.add_edge(0, 1, 2, 0);    // 0->1: 2
+///     double f = g.maxflow();    // 3
+///     bool sink = g.what_segment(1) == MaxFlow<double>::SINK;  // true
+template <class Cap>
+class MaxFlow {
+  static_assert(std::is_arithmetic_v<Cap> && std::is_signed_v<Cap>, "MaxFlow: Cap must be a signed arithmetic type");
+
+ public:
+  enum Segment { SOURCE = 0, SINK = 1 };
+
+  MaxFlow() = default;
+  /// @param nodes, edges  expected numbers (see reserve)
+  MaxFlow(int nodes, int edges) { reserve(nodes, edges); }
+
+  /// Reserves memory for `nodes` nodes and `edges` edges (each edge is two arcs).
+  void reserve(int nodes, int edges) {
+    nodes_.reserve(static_cast<std::size_t>(std::max(nodes, 0)));
+    tr_.reserve(static_cast<std::size_t>(std::max(nodes, 0)));
+    first_.reserve(static_cast<std::size_t>(std::max(nodes, 0)));
+    arcs_.reserve(2 * static_cast<std::size_t>(std::max(edges, 0)));
+  }
+
+  /// Adds n nodes with no terminal capacity.
+  /// @return the index of the first new node (nodes are numbered 0, 1, ... in order)
+  int add_nodes(int n) {
+    if (n < 0) throw std::invalid_argument("MaxFlow::add_nodes: negative count");
+    structure_changes();
+    const int first = node_count();
+    nodes_.resize(nodes_.size() + static_cast<std::size_t>(n), Node());
+    tr_.resize(nodes_.size(), Cap(0));
+    first_.resize(nodes_.size(), -1);
+    return first;
+  }
+  int add_node() { return add_nodes(1); }
+
+  /// Adds terminal capacities of node i: cap_source on source->i (paid when i
+  /// ends on the sink side) and cap_sink on i->sink (paid on the source side).
+  /// Additive, may be called many times per node, values may be negative (see
+  /// the class comment). After maxflow() the node is marked for maxflow(true).
+  void add_tedge(int i, Cap cap_source, Cap cap_sink) {
+    check_node(i, "add_tedge");
+    Cap& tr = tr_[static_cast<std::size_t>(i)];
+    if (tr > 0)
+      cap_source += tr;
+    else
+      cap_sink -= tr;
+    flow_ += std::min(cap_source, cap_sink);
+    tr = cap_source - cap_sink;
+    note_scale(tr);
+    if (solved_) mark_node(i);
+  }
+
+  /// Adds the edge i->j with capacity cap and j->i with rev_cap (both >= 0).
+  /// Edges may be parallel; i == j is ignored (never cut). Added after a
+  /// maxflow(), the flow so far is kept and the search trees are rebuilt.
+  void add_edge(int i, int j, Cap cap, Cap rev_cap) {
+    check_node(i, "add_edge");
+    check_node(j, "add_edge");
+    if (!(cap >= 0) || !(rev_cap >= 0)) throw std::invalid_argument("MaxFlow::add_edge: negative or NaN capacity");
+    if (i == j) return;
+    structure_changes();
+    const int a = static_cast<int>(arcs_.size());
+    int& fi = first_[static_cast<std::size_t>(i)];
+    int& fj = first_[static_cast<std::size_t>(j)];
+    arcs_.push_back(Arc{j, fi, cap});
+    fi = a;
+    arcs_.push_back(Arc{i, fj, rev_cap});
+    fj = a + 1;
+    note_scale(cap > rev_cap ? cap : rev_cap);
+  }
+
+  /// Computes the maximum flow (the minimum cut value, including the
+  /// constants of add_tedge). With reuse_trees, after a previous maxflow()
+  /// and only terminal changes since (add_tedge, mark_node), the search trees
+  /// are repaired around the changed nodes instead of being regrown from the
+  /// terminals (Boykov & Kolmogorov 2004; Kohli & Torr 2005). Either way the
+  /// flow found so far is kept.
+  /// @return the flow value, the same as flow()
+  Cap maxflow(bool reuse_trees = false) {
+    if (reuse_trees && solved_ && time_ < std::numeric_limits<int>::max() / 2) {
+      reuse_init();  // with the saturation threshold the trees were grown with
+    } else {
+      eps_ = saturation_epsilon();
+      if (scaling_factor_ > 1) scaling_phases();
+      fresh_init();
+    }
+    run();
+    solved_ = true;
+    return flow_;
+  }
+
+  /// The side of node i in the minimum cut of the last maxflow(): SOURCE for
+  /// the nodes of the source tree, SINK for those of the sink tree, and
+  /// default_segment for nodes in neither (both choices give a minimum cut).
+  Segment what_segment(int i, Segment default_segment = SOURCE) const {
+    check_node(i, "what_segment");
+    const Node& v = nodes_[static_cast<std::size_t>(i)];
+    if (v.parent == kFree) return default_segment;
+    return v.sink ? SINK : SOURCE;
+  }
+
+  /// Marks node i as changed for the next maxflow(true) (add_tedge does so itself).
+  void mark_node(int i) {
+    check_node(i, "mark_node");
+    Node& v = nodes_[static_cast<std::size_t>(i)];
+    if (!v.marked) {
+      v.marked = 1;
+      marked_.push_back(i);
+    }
+  }
+
+  /// Removes all nodes and edges; the memory is kept for the next graph.
+  void clear() {
+    nodes_.clear();
+    tr_.clear();
+    first_.clear();
+    arcs_.clear();
+    marked_.clear();
+    orphans_.clear();
+    solved_ = false;
+    flow_ = 0;
+    scale_ = 0;
+  }
+  /// The same as clear() (the name in Boykov & Kolmogorov's Graph).
+  void reset() { clear(); }
+
+  int node_count() const { return static_cast<int>(nodes_.size()); }
+  int edge_count() const { return static_cast<int>(arcs_.size() / 2); }
+  /// The flow so far (the value of the last maxflow(), plus later add_tedge constants).
+  Cap flow() const { return flow_; }
+  /// Residual terminal capacity of node i: > 0 towards the source, < 0 towards the sink.
+  Cap terminal_residual(int i) const {
+    check_node(i, "terminal_residual");
+    return tr_[static_cast<std::size_t>(i)];
+  }
+
+  /// Capacity scaling (Juan & Boykov, "Capacity scaling for graph cuts in
+  /// vision", ICCV 2007): maxflow() first runs `phases` searches that only
+  /// use residuals above U / factor, U / factor², ... (U the largest arc
+  /// capacity), then the exact one. Fewer, fatter augmenting paths where
+  /// many weak arcs would each take one (dense neighbourhoods with weights
+  /// falling off with distance, as α-expansion moves on them); an extra
+  /// search over the graph where they would not. factor <= 1: off (the
+  /// default). The flow is the same; among several minimum cuts another may
+  /// be returned.
+  void set_capacity_scaling(double factor, int phases = 1) {
+    scaling_factor_ = factor;
+    scaling_phases_ = std::max(phases, 0);
+  }
+
+  /// Residuals at most eps count as saturated (floating point only; a
+  /// negative value restores the default; integers always use 0).
+  void set_epsilon(Cap eps) { user_eps_ = eps; }
+  /// The saturation threshold the next maxflow() uses.
+  Cap epsilon() const { return saturation_epsilon(); }
+
+ private:
+  static constexpr int kFree = -1;      // in no tree
+  static constexpr int kTerminal = -2;  // a tree root, attached to its terminal
+  static constexpr int kOrphan = -3;    // lost its parent, waiting for adoption
+  static constexpr int kInfiniteDistance = std::numeric_limits<int>::max();
+
+  struct Node {  // the residual terminal capacity is in tr_ (not needed to grow the trees)
+    int parent = kFree;       // arc to the parent in its tree, or kFree / kTerminal / kOrphan
+    int next = -1;            // next in the active queue (itself when last, -1 when not queued)
+    int ts = 0;               // time stamp of dist (the distance heuristic of Boykov & Kolmogorov)
+    int dist = 0;             // distance to the terminal, valid at time ts
+    std::uint8_t sink = 0;    // tree: 0 source, 1 sink
+    std::uint8_t marked = 0;  // changed since the last maxflow()
+  };
+  struct Arc {
+    int head;  // the node it points to (its tail is the head of its sister a ^ 1)
+    int next;  // next arc of the tail's list, -1 at the end
+    Cap r;     // residual capacity
+  };
+
+  void check_node(int i, const char* what) const {
+    if (i < 0 || i >= node_count()) throw std::out_of_range(std::string("MaxFlow::") + what + ": node index");
+  }
+
+  void note_scale(Cap c) {
+    if constexpr (std::is_floating_point_v<Cap>) {
+      const Cap a = c < 0 ? -c : c;
+      if (a > scale_) scale_ = a;
+    } else {
+      (void)c;
+    }
+  }
+  Cap saturation_epsilon() const {
+    if constexpr (std::is_floating_point_v<Cap>) {
+      if (user_eps_ >= 0) return user_eps_;
+      return scale_ * Cap(64) * std::numeric_limits<Cap>::epsilon();
+    } else {
+      return Cap(0);
+    }
+  }
+
+  // Before nodes or edges are added to a solved graph: the residuals are
+  // the capacities of the rest of the problem; the trees are regrown.
+  void structure_changes() {
+    solved_ = false;
+    for (const int i : marked_) nodes_[static_cast<std::size_t>(i)].marked = 0;
+    marked_.clear();
+  }
+
+  // ---- active queue (FIFO; a node is queued iff next != -1) ----
+  void set_active(int i) {
+    Node& v = nodes_[static_cast<std::size_t>(i)];
+    if (v.next != -1) {
+      if (i == current_) rescan_ = true;
+      return;
+    }
+    if (queue_last_ >= 0)
+      nodes_[static_cast<std::size_t>(queue_last_)].next = i;
+    else
+      queue_first_ = i;
+    queue_last_ = i;
+    v.next = i;
+  }
+  int next_active() {
+    for (;;) {
+      const int i = queue_first_;
+      if (i < 0) return -1;
+      Node& v = nodes_[static_cast<std::size_t>(i)];
+      if (v.next == i)
+        queue_first_ = queue_last_ = -1;
+      else
+        queue_first_ = v.next;
+      v.next = -1;
+      if (v.parent != kFree) return i;  // only tree nodes grow
+    }
+  }
+  void set_orphan(int i) {
+    nodes_[static_cast<std::size_t>(i)].parent = kOrphan;
+    orphans_.push_back(i);
+  }
+
+  void scaling_phases() {
+    Cap U = 0;
+    for (const Arc& a : arcs_) U = std::max(U, a.r);
+    const Cap eps = eps_;
+    double threshold = static_cast<double>(U);
+    for (int k = 0; k < scaling_phases_; ++k) {
+      threshold /= scaling_factor_;
+      const Cap t = static_cast<Cap>(threshold);
+      if (!(t > eps)) break;
+      eps_ = t;
+      fresh_init();
+      run();
+    }
+    eps_ = eps;
+  }
+
+  void fresh_init() {
+    queue_first_ = queue_last_ = -1;
+    orphans_.clear();
+    time_ = 0;
+    for (std::size_t k = 0; k < nodes_.size(); ++k) {
+      Node& v = nodes_[k];
+      v.next = -1;
+      v.ts = 0;
+      v.marked = 0;
+      const Cap tr = tr_[k];
+      if (tr > eps_ || tr < -eps_) {
+        v.sink = static_cast<std::uint8_t>(tr < 0);
+        v.parent = kTerminal;
+        v.dist = 1;
+        set_active(static_cast<int>(k));
+      } else {
+        v.sink = 0;
+        v.parent = kFree;
+      }
+    }
+    marked_.clear();
+  }
+
+  // Repairs the trees of the last maxflow() around the nodes whose terminal
+  // capacities changed: a node keeping a terminal capacity becomes a root of
+  // the matching tree (its children orphaned when it switches trees), one
+  // without becomes an orphan; then the orphans are adopted.
+  void reuse_init() {
+    Arc* const A = arcs_.data();
+    queue_first_ = queue_last_ = -1;
+    orphans_.clear();
+    ++time_;
+    for (const int i : marked_) {
+      Node& v = nodes_[static_cast<std::size_t>(i)];
+      v.marked = 0;
+      set_active(i);
+      const Cap tr = tr_[static_cast<std::size_t>(i)];
+      if (tr <= eps_ && tr >= -eps_) {
+        if (v.parent != kFree) set_orphan(i);
+        continue;
+      }
+      const std::uint8_t to_sink = static_cast<std::uint8_t>(tr < 0);
+      if (v.parent == kFree || v.sink != to_sink) {
+        v.sink = to_sink;
+        for (int a = first_[static_cast<std::size_t>(i)]; a >= 0; a = A[a].next) {
+          const int j = A[a].head, s = a ^ 1;
+          Node& u = nodes_[static_cast<std::size_t>(j)];
+          if (u.marked) continue;
+          if (u.parent == s) set_orphan(j);
+          const Cap toward = to_sink ? A[s].r : A[a].r;  // residual towards i's new terminal
+          if (u.parent != kFree && u.sink != to_sink && toward > eps_) set_active(j);
+        }
+      }
+      v.parent = kTerminal;
+      v.ts = time_;
+      v.dist = 1;
+    }
+    marked_.clear();
+    adopt();
+  }
+
+  // The main loop: grow, augment, adopt (Boykov & Kolmogorov 2004, Sec. 3).
+  // After an augmentation the node being grown resumes at the arc that
+  // closed the path instead of rescanning its list from the start; it is
+  // scanned again from the start only if it was activated meanwhile (a
+  // neighbour became free). On dense neighbourhoods this saves most of the
+  // arc scans.
+  void run() {
+    Arc* const A = arcs_.data();
+    Node* const N = nodes_.data();
+    const int* const F = first_.data();
+    const Cap eps = eps_;
+    int resume = -1;  // arc of the current node to continue from
+    current_ = -1;
+    for (;;) {
+      int i = current_;
+      if (i >= 0 && N[i].parent == kFree) {  // it left the trees in the adoption
+        N[i].next = -1;
+        i = -1;
+      }
+      if (i < 0) {
+        i = next_active();
+        if (i < 0) {
+          current_ = -1;
+          break;
+        }
+        resume = F[i];
+        rescan_ = false;
+      }
+      current_ = i;
+      N[i].next = i;  // counts as queued while it is the current node
+      // Growth: free neighbours join the tree of i; an arc into the other
+      // tree closes an augmenting path.
+      Node& vi = N[i];
+      int middle = -1;  // arc from a source-tree node to a sink-tree node
+      int a = resume;
+      if (!vi.sink) {
+        for (; a >= 0; a = A[a].next) {
+          if (!(A[a].r > eps)) continue;
+          Node& vj = N[A[a].head];
+          if (vj.parent == kFree) {
+            vj.sink = 0;
+            vj.parent = a ^ 1;
+            vj.ts = vi.ts;
+            vj.dist = vi.dist + 1;
+            set_active(A[a].head);
+          } else if (vj.sink) {
+            middle = a;
+            break;
+          } else if (vj.ts <= vi.ts && vj.dist > vi.dist + 1) {
+            vj.parent = a ^ 1;  // a strictly shorter way to the source
+            vj.ts = vi.ts;
+            vj.dist = vi.dist + 1;
+          }
+        }
+      } else {
+        for (; a >= 0; a = A[a].next) {
+          const int s = a ^ 1;
+          if (!(A[s].r > eps)) continue;
+          Node& vj = N[A[a].head];
+          if (vj.parent == kFree) {
+            vj.sink = 1;
+            vj.parent = s;
+            vj.ts = vi.ts;
+            vj.dist = vi.dist + 1;
+            set_active(A[a].head);
+          } else if (!vj.sink) {
+            middle = s;
+            break;
+          } else if (vj.ts <= vi.ts && vj.dist > vi.dist + 1) {
+            vj.parent = s;
+            vj.ts = vi.ts;
+            vj.dist = vi.dist + 1;
+          }
+        }
+      }
+      ++time_;
+      if (middle >= 0) {
+        resume = a;  // the same arc may close another path
+        augment(middle);
+        adopt();
+      } else {
+        N[i].next = -1;
+        current_ = -1;
+        if (rescan_) set_active(i);
+      }
+    }
+  }
+
+  // Pushes the bottleneck along source -> ... -> tail(middle) -> head(middle)
+  // -> ... -> sink; nodes whose tree arc (or terminal) saturates become orphans.
+  void augment(int middle) {
+    Arc* const A = arcs_.data();
+    Node* const N = nodes_.data();
+    const int ms = middle ^ 1;
+    const int s0 = A[ms].head, t0 = A[middle].head;
+    Cap b = A[middle].r;
+    int i = s0;
+    for (int p; (p = N[i].parent) != kTerminal; i = A[p].head) b = std::min(b, A[p ^ 1].r);
+    Cap* const T = tr_.data();
+    b = std::min(b, T[i]);
+    i = t0;
+    for (int p; (p = N[i].parent) != kTerminal; i = A[p].head) b = std::min(b, A[p].r);
+    b = std::min(b, -T[i]);
+
+    A[ms].r += b;
+    A[middle].r -= b;
+    i = s0;
+    for (;;) {
+      const int p = N[i].parent;
+      if (p == kTerminal) break;
+      Arc& down = A[p ^ 1];
+      A[p].r += b;
+      down.r -= b;
+      const int next = A[p].head;
+      if (!(down.r > eps_)) set_orphan(i);
+      i = next;
+    }
+    T[i] -= b;
+    if (!(T[i] > eps_)) set_orphan(i);
+    i = t0;
+    for (;;) {
+      const int p = N[i].parent;
+      if (p == kTerminal) break;
+      A[p].r -= b;
+      A[p ^ 1].r += b;
+      const int next = A[p].head;
+      if (!(A[p].r > eps_)) set_orphan(i);
+      i = next;
+    }
+    T[i] += b;
+    if (!(T[i] < -eps_)) set_orphan(i);
+    flow_ += b;
+  }
+
+  void adopt() {
+    for (std::size_t k = 0; k < orphans_.size(); ++k) process_orphan(orphans_[k]);
+    orphans_.clear();
+  }
+
+  // Looks for a new parent of orphan i in its own tree, through an arc with
+  // residual capacity towards i's terminal, from a node whose path to the
+  // terminal is intact; the closest one by the distance heuristic. Without
+  // one, i becomes free: its children become orphans and its tree neighbours
+  // that could reach it are activated.
+  void process_orphan(int i) {
+    Arc* const A = arcs_.data();
+    Node* const N = nodes_.data();
+    const std::uint8_t sink = N[i].sink;
+    int best = -1, best_d = kInfiniteDistance;
+    for (int a = first_[static_cast<std::size_t>(i)]; a >= 0; a = A[a].next) {
+      const Cap r = sink ? A[a].r : A[a ^ 1].r;
+      if (!(r > eps_)) continue;
+      int j = A[a].head;
+      if (N[j].sink != sink || N[j].parent == kFree) continue;
+      int d = 0;
+      for (;;) {
+        Node& vj = N[j];
+        if (vj.ts == time_) {
+          d += vj.dist;
+          break;
+        }
+        const int p = vj.parent;
+        ++d;
+        if (p == kTerminal) {
+          vj.ts = time_;
+          vj.dist = 1;
+          break;
+        }
+        if (p == kOrphan) {
+          d = kInfiniteDistance;
+          break;
+        }
+        j = A[p].head;
+      }
+      if (d == kInfiniteDistance) continue;
+      if (d < best_d) {
+        best = a;
+        best_d = d;
+      }
+      for (j = A[a].head; N[j].ts != time_; j = A[N[j].parent].head) {
+        N[j].ts = time_;
+        N[j].dist = d--;
+      }
+    }
+    Node& vi = N[i];
+    if (best >= 0) {
+      vi.parent = best;
+      vi.ts = time_;
+      vi.dist = best_d + 1;
+      return;
+    }
+    vi.parent = kFree;
+    for (int a = first_[static_cast<std::size_t>(i)]; a >= 0; a = A[a].next) {
+      const int j = A[a].head;
+      Node& vj = N[j];
+      if (vj.sink != sink || vj.parent == kFree) continue;
+      const Cap r = sink ? A[a].r : A[a ^ 1].r;
+      if (r > eps_) set_active(j);
+      if (vj.parent >= 0 && A[vj.parent].head == i) set_orphan(j);
+    }
+  }
+
+  std::vector<Node> nodes_;
+  std::vector<Cap> tr_;     // residual terminal capacity: > 0 to the source, < 0 to the sink
+  std::vector<int> first_;  // first arc of each node's list, -1: none
+  std::vector<Arc> arcs_;   // 2k: i->j, 2k+1: j->i of the k-th edge
+  std::vector<int> marked_;
+  std::vector<int> orphans_;
+  int queue_first_ = -1, queue_last_ = -1;
+  int current_ = -1;     // the node being grown
+  bool rescan_ = false;  // it was activated while being grown
+  int time_ = 0;
+  Cap flow_ = 0;
+  Cap scale_ = 0;
+  Cap eps_ = 0;
+  Cap user_eps_ = Cap(-1);
+  double scaling_factor_ = 0;
+  int scaling_phases_ = 1;
+  bool solved_ = false;  // the trees belong to the current structure
+};
+
+/// Adds a pairwise term of a binary energy over nodes i and j, x = 0 on the
+/// source side and x = 1 on the sink side: E(0,0) = A, E(0,1) = B,
+/// E(1,0) = C, E(1,1) = D. It must be submodular, B + C >= A + D (Kolmogorov &
+/// Zabih, "What energy functions can be minimized via graph cuts?", PAMI
+/// 2004); the edge takes (B + C - A - D) / 2 each way and the rest goes to
+/// terminal capacities and the constant.
+template <class Cap>
+void add_pairwise(MaxFlow<Cap>& g, int i, int j, Cap A, Cap B, Cap C, Cap D) {
+  const Cap s = B + C - A - D;
+  if (s < 0) throw std::invalid_argument("add_pairwise: not submodular (B + C < A + D)");
+  const Cap c = s / 2, c2 = s - c;  // c + c2 = s also for integers
+  // E = A + u_i x_i + u_j x_j + c [x_i=0, x_j=1] + c2 [x_i=1, x_j=0]
+  g.add_tedge(i, C - A - c2, 0);
+  g.add_tedge(j, B - A - c, 0);
+  g.add_tedge(i, A, A);  // the constant A (x_i on either side)
+  g.add_edge(i, j, c, c2);
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/segment/maxflow.hpp ----
+
+namespace lpuppet {
+
+/// A pairwise term w · V(f_i, f_j) of the energy.
+struct PairwiseTerm {
+  int i = 0, j = 0;
+  double weight = 0;  ///< >= 0
+};
+
+/// The Potts distance: 0 for equal labels, 1 otherwise.
+struct Potts {
+  double operator()(int a, int b) const { return a == b ? 0.0 : 1.0; }
+};
+
+/// Unary costs from a dense row-major array (not copied; it must outlive the use).
+struct DenseUnary {
+  const double* costs = nullptr;  ///< nodes by labels, row-major; +inf: label not allowed
+  int labels = 0;
+  double operator()(int node, int label) const {
+    return costs[static_cast<std::size_t>(node) * static_cast<std::size_t>(labels) + static_cast<std::size_t>(label)];
+  }
+};
+
+struct AlphaExpansionOptions {
+  /// Starting labels, one per node; empty: each node's cheapest allowed label.
+  /// A free node starting on a label it may not take starts on its cheapest one.
+  std::vector<int> initial_labels;
+  /// Empty, or one flag per node: only nodes with band[p] != 0 may change; the
+  /// others keep their starting labels (their pairwise terms act as unary
+  /// terms of the free nodes).
+  std::vector<std::uint8_t> band;
+  int max_cycles = 100;      ///< cycles over all labels, at most
+  bool record_moves = false; ///< keep the label and energy after each move
+  /// A move is taken when it lowers the energy by more than
+  /// tolerance · (1 + |E|).
+  double tolerance = 1e-12;
+  /// Capacity scaling of the moves' max-flow (MaxFlow::set_capacity_scaling):
+  /// < 0 automatic: factor 16 for a move when the nodes have 12 or more
+  /// neighbours on average and at least a tenth of the move's nodes prefer α
+  /// on their own (dense neighbourhoods with many weak terms, much flow to
+  /// route: measured 1.5-2 times faster there, slower elsewhere); 0 off; > 1
+  /// the factor.
+  double capacity_scaling = -1;
+};
+
+struct AlphaExpansionResult {
+  std::vector<int> labels;  ///< one per node
+  double energy = 0;        ///< E(labels)
+  int cycles = 0;           ///< cycles over the labels with at least one move solved
+  int moves = 0;            ///< expansion moves solved (min cuts)
+  int improving_moves = 0;  ///< moves that lowered the energy
+  bool converged = false;   ///< no expansion move can lower the energy (within tolerance)
+  std::vector<int> move_label;       ///< with record_moves: α of each solved move
+  std::vector<double> move_energy;   ///< with record_moves: E after each solved move
+};
+
+/// α-expansion over `nodes` nodes and `labels` labels.
+///
+/// Unary: a functor double(int node, int label) (DenseUnary, a lambda, ...);
+/// +inf marks a label the node may not take. Distance: a functor
+/// double(int a, int b), a metric (V(a,a) = 0, symmetric, non-negative,
+/// triangle inequality); for a non-metric the non-submodular part of a move
+/// is dropped and only moves that lower the true energy are taken.
+///
+/// Example (a grid with Potts weights w):
+///
+///     std::vector<PairwiseTerm> edges = ...;          // (p, q, w)
+///     AlphaExpansion ae(n, L, DenseUnary{costs.data(), L}, edges);
+///     AlphaExpansionResult r = ae.minimize();
+///
+/// The object keeps the adjacency and the graph memory: call minimize()
+/// again (after changing the costs behind the unary, or with set_unary) to
+/// reuse them.
+template <class Unary, class Distance = Potts>
+class AlphaExpansion {
+ public:
+  /// @param nodes    number of nodes n
+  /// @param labels   number of labels L
+  /// @param unary    D_p(l), see the class comment
+  /// @param edges    #E pairwise terms (i, j, w), 0 <= i, j < n, w >= 0; i == j ignored
+  /// @param distance V(a, b)
+  AlphaExpansion(int nodes, int labels, Unary unary, const std::vector<PairwiseTerm>& edges,
+                 Distance distance = Distance())
+      : n_(nodes), L_(labels), unary_(std::move(unary)), V_(std::move(distance)) {
+    if (nodes < 0 || labels < 1) throw std::invalid_argument("AlphaExpansion: need nodes >= 0 and labels >= 1");
+    // Adjacency (both directions), edges in input order per node.
+    first_.assign(static_cast<std::size_t>(n_) + 1, 0);
+    for (const PairwiseTerm& e : edges) {
+      if (e.i < 0 || e.i >= n_ || e.j < 0 || e.j >= n_)
+        throw std::out_of_range("AlphaExpansion: edge node index out of range");
+      if (!(e.weight >= 0) || !std::isfinite(e.weight))
+        throw std::invalid_argument("AlphaExpansion: edge weight must be finite and >= 0");
+      if (e.i == e.j) continue;
+      ++first_[static_cast<std::size_t>(e.i) + 1];
+      ++first_[static_cast<std::size_t>(e.j) + 1];
+    }
+    for (std::size_t p = 0; p < static_cast<std::size_t>(n_); ++p) first_[p + 1] += first_[p];
+    adj_.resize(static_cast<std::size_t>(first_.back()));
+    std::vector<int> pos(first_.begin(), first_.end() - 1);
+    for (const PairwiseTerm& e : edges) {
+      if (e.i == e.j) continue;
+      adj_[static_cast<std::size_t>(pos[static_cast<std::size_t>(e.i)]++)] = Neighbour{e.j, e.weight};
+      adj_[static_cast<std::size_t>(pos[static_cast<std::size_t>(e.j)]++)] = Neighbour{e.i, e.weight};
+    }
+    local_.assign(static_cast<std::size_t>(n_), -1);
+  }
+
+  int nodes() const { return n_; }
+  int labels() const { return L_; }
+  const Unary& unary() const { return unary_; }
+  void set_unary(Unary unary) { unary_ = std::move(unary); }
+  const Distance& distance() const { return V_; }
+
+  /// E(labels) = Σ_p D_p(l_p) + Σ_edges w V(l_i, l_j).
+  /// @param labels  n labels in [0, L)
+  double energy(const std::vector<int>& labels) const {
+    check_labels(labels);
+    double e = 0;
+    for (int p = 0; p < n_; ++p) {
+      const int a = labels[static_cast<std::size_t>(p)];
+      e += unary_(p, a);
+      for (int k = first_[static_cast<std::size_t>(p)]; k < first_[static_cast<std::size_t>(p) + 1]; ++k) {
+        const Neighbour& nb = adj_[static_cast<std::size_t>(k)];
+        if (nb.node > p) e += nb.weight * V_(a, labels[static_cast<std::size_t>(nb.node)]);
+      }
+    }
+    return e;
+  }
+
+  /// Each node's cheapest allowed label (the lowest one among ties).
+  std::vector<int> cheapest_labels() const {
+    std::vector<int> f(static_cast<std::size_t>(n_), 0);
+    for (int p = 0; p < n_; ++p) f[static_cast<std::size_t>(p)] = cheapest(p);
+    return f;
+  }
+
+  /// Cycles α-expansion moves over the labels 0..L-1 until no move improves
+  /// (or max_cycles). The move for α is skipped while it
+  /// cannot improve: after it was tried, until another move changes a label
+  /// at or next to a node that may take α (its binary problem is the same).
+  AlphaExpansionResult minimize(const AlphaExpansionOptions& options = AlphaExpansionOptions()) {
+    set_scaling(options.capacity_scaling);
+    AlphaExpansionResult res;
+    res.labels = start_labels(options);
+    std::vector<int>& f = res.labels;
+    if (!options.band.empty() && options.band.size() != static_cast<std::size_t>(n_))
+      throw std::invalid_argument("AlphaExpansion::minimize: band needs one flag per node");
+    free_.clear();
+    for (int p = 0; p < n_; ++p)
+      if (options.band.empty() || options.band[static_cast<std::size_t>(p)]) free_.push_back(p);
+    // Labels each node may take in a move (free, finite cost), as bits.
+    const bool track = L_ <= 64;
+    if (track) {
+      may_take_.assign(static_cast<std::size_t>(n_), 0);
+      for (const int p : free_)
+        for (int l = 0; l < L_; ++l)
+          if (unary_(p, l) < std::numeric_limits<double>::infinity()) may_take_[static_cast<std::size_t>(p)] |= std::uint64_t(1) << l;
+    }
+    std::vector<std::uint8_t> dirty(static_cast<std::size_t>(L_), 1);
+    double E = energy(f);
+    auto any_dirty = [&] { return std::find(dirty.begin(), dirty.end(), std::uint8_t(1)) != dirty.end(); };
+    for (int cycle = 0; cycle < options.max_cycles && any_dirty(); ++cycle) {
+      for (int alpha = 0; alpha < L_; ++alpha) {
+        if (!dirty[static_cast<std::size_t>(alpha)]) continue;
+        const double tol = options.tolerance * (1 + (std::isfinite(E) ? std::abs(E) : 0.0));
+        const double delta = expand_nodes(alpha, f, free_, tol);
+        ++res.moves;
+        if (delta < 0) {
+          E += delta;
+          ++res.improving_moves;
+          // Moves whose problem the change touches may improve again.
+          if (track) {
+            std::uint64_t touched = 0;
+            for (const int p : changed_) {
+              touched |= may_take_[static_cast<std::size_t>(p)];
+              for (int k = first_[static_cast<std::size_t>(p)]; k < first_[static_cast<std::size_t>(p) + 1]; ++k)
+                touched |= may_take_[static_cast<std::size_t>(adj_[static_cast<std::size_t>(k)].node)];
+            }
+            for (int l = 0; l < L_; ++l)
+              if (touched >> l & 1u) dirty[static_cast<std::size_t>(l)] = 1;
+          } else {
+            std::fill(dirty.begin(), dirty.end(), std::uint8_t(1));
+          }
+        }
+        // After its own move α cannot improve (the new α-expansion
+        // neighbourhood is part of the old one).
+        dirty[static_cast<std::size_t>(alpha)] = 0;
+        if (options.record_moves) {
+          res.move_label.push_back(alpha);
+          res.move_energy.push_back(E);
+        }
+      }
+      res.cycles = cycle + 1;
+    }
+    res.converged = !any_dirty();
+    res.energy = energy(f);
+    return res;
+  }
+
+  /// One α-expansion move from `labels` over the nodes with band[p] != 0
+  /// (all nodes when band is empty): labels is updated when the move lowers
+  /// the energy by more than tolerance (capacity_scaling: as in the options).
+  /// @return the change of energy (< 0 when taken, else 0)
+  double expand(int alpha, std::vector<int>& labels, const std::vector<std::uint8_t>& band = {},
+                double tolerance = 0, double capacity_scaling = -1) {
+    if (alpha < 0 || alpha >= L_) throw std::out_of_range("AlphaExpansion::expand: label");
+    check_labels(labels);
+    set_scaling(capacity_scaling);
+    std::vector<int> nodes;
+    for (int p = 0; p < n_; ++p)
+      if (band.empty() || band.at(static_cast<std::size_t>(p))) nodes.push_back(p);
+    return expand_nodes(alpha, labels, nodes, tolerance);
+  }
+
+ private:
+  struct Neighbour {
+    int node;
+    double weight;
+  };
+
+  void set_scaling(double factor) { scaling_ = factor; }
+
+  void check_labels(const std::vector<int>& labels) const {
+    if (labels.size() != static_cast<std::size_t>(n_))
+      throw std::invalid_argument("AlphaExpansion: need one label per node");
+    for (int l : labels)
+      if (l < 0 || l >= L_) throw std::out_of_range("AlphaExpansion: label out of range");
+  }
+
+  int cheapest(int p) const {
+    int best = -1;
+    double best_cost = std::numeric_limits<double>::infinity();
+    for (int l = 0; l < L_; ++l) {
+      const double c = unary_(p, l);
+      if (c < best_cost) {
+        best_cost = c;
+        best = l;
+      }
+    }
+    if (best < 0) throw std::invalid_argument("AlphaExpansion: a node has no allowed label (all unary costs infinite)");
+    return best;
+  }
+
+  std::vector<int> start_labels(const AlphaExpansionOptions& options) const {
+    if (options.initial_labels.empty()) return cheapest_labels();
+    std::vector<int> f = options.initial_labels;
+    check_labels(f);
+    const bool all_free = options.band.empty();
+    for (int p = 0; p < n_; ++p) {
+      const bool free = all_free || (static_cast<std::size_t>(p) < options.band.size() && options.band[static_cast<std::size_t>(p)]);
+      if (free && !(unary_(p, f[static_cast<std::size_t>(p)]) < std::numeric_limits<double>::infinity()))
+        f[static_cast<std::size_t>(p)] = cheapest(p);
+    }
+    return f;
+  }
+
+  // The α-expansion move over the candidate nodes: x_p = 0 keeps f_p
+  // (source side), x_p = 1 takes α (sink side). Nodes that cannot change
+  // (f_p = α, α not allowed, not a candidate) are constants; a pairwise term
+  // with one of them is a unary term of the other node. A term between two
+  // changing nodes, A = wV(a,b), B = wV(a,α), C = wV(α,b), D = 0, is
+  // submodular for a metric (B + C >= A); it becomes an edge of capacity
+  // (B + C - A) / 2 each way plus unary terms (Kolmogorov & Zabih 2004).
+  double expand_nodes(int alpha, std::vector<int>& f, const std::vector<int>& candidates, double tol) {
+    active_.clear();
+    for (const int p : candidates) {
+      if (f[static_cast<std::size_t>(p)] == alpha) continue;
+      if (!(unary_(p, alpha) < std::numeric_limits<double>::infinity())) continue;
+      local_[static_cast<std::size_t>(p)] = static_cast<int>(active_.size());
+      active_.push_back(p);
+    }
+    const int m = static_cast<int>(active_.size());
+    if (m == 0) return 0;
+    graph_.clear();
+    graph_.add_nodes(m);
+    e0_.assign(static_cast<std::size_t>(m), 0.0);  // cost of keeping
+    e1_.assign(static_cast<std::size_t>(m), 0.0);  // cost of taking α
+    for (int u = 0; u < m; ++u) {
+      const int p = active_[static_cast<std::size_t>(u)];
+      const int a = f[static_cast<std::size_t>(p)];
+      double k0 = unary_(p, a), k1 = unary_(p, alpha);
+      for (int k = first_[static_cast<std::size_t>(p)]; k < first_[static_cast<std::size_t>(p) + 1]; ++k) {
+        const Neighbour& nb = adj_[static_cast<std::size_t>(k)];
+        const int q = nb.node, b = f[static_cast<std::size_t>(q)], v = local_[static_cast<std::size_t>(q)];
+        if (v < 0) {
+          k0 += nb.weight * V_(a, b);
+          k1 += nb.weight * V_(alpha, b);
+        } else if (v > u) {
+          const double A = nb.weight * V_(a, b), B = nb.weight * V_(a, alpha), C = nb.weight * V_(alpha, b);
+          double c = 0.5 * (B + C - A);
+          if (!(c > 0)) c = 0;  // non-metric V: the non-submodular part is dropped
+          k1 += C - A - c;
+          e1_[static_cast<std::size_t>(v)] += B - A - c;
+          if (c > 0) graph_.add_edge(u, v, c, c);
+        }
+      }
+      e0_[static_cast<std::size_t>(u)] += k0;
+      e1_[static_cast<std::size_t>(u)] += k1;
+    }
+    int prefer_alpha = 0;
+    for (int u = 0; u < m; ++u) {
+      const double k0 = e0_[static_cast<std::size_t>(u)], k1 = e1_[static_cast<std::size_t>(u)];
+      const double lo = k0 < k1 ? k0 : k1;
+      graph_.add_tedge(u, k1 - lo, k0 - lo);
+      prefer_alpha += k1 < k0;
+    }
+    double factor = scaling_;
+    if (factor < 0)
+      factor = adj_.size() >= 12 * static_cast<std::size_t>(n_) && 10 * prefer_alpha >= m ? 16.0 : 0.0;
+    graph_.set_capacity_scaling(factor, 1);
+    graph_.maxflow();
+
+    // The exact change of energy of the cut's move, from the nodes it switches.
+    switched_.assign(static_cast<std::size_t>(m), 0);
+    for (int u = 0; u < m; ++u)
+      switched_[static_cast<std::size_t>(u)] = graph_.what_segment(u) == MaxFlow<double>::SINK ? 1 : 0;
+    double delta = 0;
+    for (int u = 0; u < m; ++u) {
+      if (!switched_[static_cast<std::size_t>(u)]) continue;
+      const int p = active_[static_cast<std::size_t>(u)];
+      const int a = f[static_cast<std::size_t>(p)];
+      delta += unary_(p, alpha) - unary_(p, a);
+      for (int k = first_[static_cast<std::size_t>(p)]; k < first_[static_cast<std::size_t>(p) + 1]; ++k) {
+        const Neighbour& nb = adj_[static_cast<std::size_t>(k)];
+        const int q = nb.node, b = f[static_cast<std::size_t>(q)], v = local_[static_cast<std::size_t>(q)];
+        if (v >= 0 && switched_[static_cast<std::size_t>(v)]) {
+          if (v > u) delta += nb.weight * (V_(alpha, alpha) - V_(a, b));
+        } else {
+          delta += nb.weight * (V_(alpha, b) - V_(a, b));
+        }
+      }
+    }
+    const bool take = delta < -tol;
+    changed_.clear();
+    for (int u = 0; u < m; ++u) {
+      const int p = active_[static_cast<std::size_t>(u)];
+      local_[static_cast<std::size_t>(p)] = -1;
+      if (take && switched_[static_cast<std::size_t>(u)]) {
+        f[static_cast<std::size_t>(p)] = alpha;
+        changed_.push_back(p);
+      }
+    }
+    return take ? delta : 0.0;
+  }
+
+  int n_, L_;
+  Unary unary_;
+  Distance V_;
+  std::vector<int> first_;      // node -> first neighbour; n + 1 entries
+  std::vector<Neighbour> adj_;  // each pairwise term twice
+  MaxFlow<double> graph_;
+  double scaling_ = -1;         // capacity scaling option of the current call
+  std::vector<int> local_;      // node -> graph node of the current move, or -1
+  std::vector<int> active_;     // graph node -> node
+  std::vector<int> free_;
+  std::vector<double> e0_, e1_;
+  std::vector<std::uint8_t> switched_;
+  std::vector<int> changed_;              // nodes the last taken move switched
+  std::vector<std::uint64_t> may_take_;   // per node: labels it may take, as bits
+};
+
+/// Minimises E by α-expansion; see AlphaExpansion.
+/// @param nodes, labels  n and L
+/// @param unary   D_p(l) functor, +inf where not allowed
+/// @param edges   #E pairwise terms (i, j, w)
+template <class Unary, class Distance = Potts>
+AlphaExpansionResult alpha_expansion(int nodes, int labels, Unary unary, const std::vector<PairwiseTerm>& edges,
+                                     const AlphaExpansionOptions& options = AlphaExpansionOptions(),
+                                     Distance distance = Distance()) {
+  AlphaExpansion<Unary, Distance> ae(nodes, labels, std::move(unary), edges, std::move(distance));
+  return ae.minimize(options);
+}
+
+/// Nodes within `hops` edges of a label boundary (an edge whose ends have
+/// different labels), as a band for AlphaExpansionOptions::band: the nodes
+/// far from every boundary keep their labels.
+/// @param nodes   n
+/// @param labels  n labels
+/// @param edges   #E pairwise terms (the weights are not used)
+/// @param hops    >= 0; 0: only the ends of boundary edges
+/// @return n flags
+inline std::vector<std::uint8_t> boundary_band(int nodes, const std::vector<int>& labels,
+                                               const std::vector<PairwiseTerm>& edges, int hops) {
+  if (labels.size() != static_cast<std::size_t>(nodes)) throw std::invalid_argument("boundary_band: need one label per node");
+  std::vector<std::uint8_t> band(static_cast<std::size_t>(nodes), 0);
+  for (const PairwiseTerm& e : edges)
+    if (labels[static_cast<std::size_t>(e.i)] != labels[static_cast<std::size_t>(e.j)])
+      band[static_cast<std::size_t>(e.i)] = band[static_cast<std::size_t>(e.j)] = 1;
+  for (int h = 0; h < hops; ++h) {
+    std::vector<std::uint8_t> grown = band;
+    for (const PairwiseTerm& e : edges) {
+      if (band[static_cast<std::size_t>(e.i)]) grown[static_cast<std::size_t>(e.j)] = 1;
+      if (band[static_cast<std::size_t>(e.j)]) grown[static_cast<std::size_t>(e.i)] = 1;
+    }
+    band.swap(grown);
+  }
+  return band;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/segment/alpha_expansion.hpp ----
+// ---- begin lpuppet/segment/layers.hpp ----
+/// @file layers.hpp
+/// Hard segmentation of a target frame into the layers of a registered
+/// puppet (paper §4.3, Eq. 11–14; SPEC §2.3): per layer a colour difference
+/// and confidence (Eq. 12), a front-to-back unary cost (Eq. 11), a pairwise
+/// term over all pixel pairs within 3 px that makes cuts cheap across colour
+/// edges and contours (Eq. 13), and the energy of Eq. 14 minimised by
+/// α-expansion (alpha_expansion.hpp) from the best unary label, over a narrow
+/// band around the label boundaries.
+///
+/// Only character pixels (target mask ≥ 128) are labelled; background stays
+/// −1. A character pixel that no layer reaches (every confidence 0) still gets
+/// a label: it starts with the label of the nearest reached character pixel
+/// and is always free in the graph cut.
+///
+/// Measured on generated characters registered at their true pose
+/// (tests/segment/layers.cpp): 97.6–99.7 % of the character pixels right,
+/// IoU ≥ 0.97 for most layers; what is lost is within n px of the layer
+/// boundaries, mostly outline pixels of a layer behind given to the one in
+/// front (the windows of Eq. 12 blur the confidences over n px and Eq. 11
+/// favours the nearer layer), and thin slivers of layers behind. The
+/// pairwise term helps when the registration is off (outline pixels 0.76
+/// right instead of 0.66 at 3 px / 2° off); its contour factor does not help
+/// on these characters. About 30 ms on one core for 300×400 px and 8 layers.
+///
+/// Conventions (SPEC §1): pixel centres at integer coordinates, colours in
+/// [0, 1], a layer's reference points are its opaque pixels (alpha ≥ 128),
+/// P(Θ, q) is the barycentric interpolation of the skinned mesh vertices
+/// (global scale included), smaller depth is nearer the viewer.
+
+
+
+namespace lpuppet {
+
+/// Every constant of SPEC §2.3, with its default and the equation it is from.
+struct LayerSegmentationOptions {
+  // --- Eq. 12: difference and confidence --------------------------------
+  /// n: a reference point of layer l counts for target pixel p when it lands
+  /// within n px of p. [choice] The window is the (2n+1)² square around p
+  /// (summed by integral images), not the disc ‖P(Θ,q) − p‖ ≤ n.
+  int window = 5;
+  /// [choice, from the paper's "correlating empty and non-empty pixels
+  /// receive a maximum difference penalty"] A character pixel of the target
+  /// that the posed opaque part of layer l does not cover counts, in the
+  /// windows around it, as one point of l with the maximum difference 1.
+  /// Without it (the plain mean of SPEC §2.3) a layer is fully confident up
+  /// to n px outside its region, and the front-to-back unary (Eq. 11) lets a
+  /// front layer bleed n px into the layers behind it (measured: pixel
+  /// accuracy 0.88 instead of 0.985 at the true pose, tests/segment/layers.cpp).
+  bool empty_penalty = true;
+
+  // --- Eq. 11: unary ------------------------------------------------------
+  double w_unary = 1.0;  ///< w_unary
+  /// The front layers' confidence discounting the layers behind them (Eq. 11);
+  /// false: E_u(p, l) = w_unary (1 − c_l(p)) (an ablation).
+  bool front_priority = true;
+
+  // --- Eq. 13: pairwise ---------------------------------------------------
+  double w_pair = 7.0;       ///< w_pair
+  double sigma_c = 0.5;      ///< σ_c, on colour differences in [0, 1]
+  double sigma_e = 1.0;      ///< σ_e, px
+  double sigma_d = 1.0;      ///< σ_d, on the contour probability C in [0, 1]
+  double pair_radius = 3.0;  ///< pixels within this distance (px, Euclidean) are neighbours (Eq. 13–14)
+  /// The contour factor exp(−max(C(p), C(q))²/σ_d²) of Eq. 13; false: 1 (an ablation).
+  bool contour_aware = true;
+  /// Pairs whose weight is below min_pair_weight · w_pair are left out of the
+  /// graph (0: none; the pairs at 3 px weigh w_pair e⁻⁹, about 1e-4 w_pair).
+  double min_pair_weight = 0.0;
+
+  // --- C, the contour probability of Eq. 13 (SPEC §2.3) -------------------
+  /// Canny (Canny 1986) hysteresis thresholds: these percentiles of the L2
+  /// Sobel gradient magnitude of the 8-bit colour target (strongest channel)
+  /// over its character pixels where the gradient is non-zero [choice].
+  double canny_low_percentile = 0.5;
+  double canny_high_percentile = 0.8;
+  double contour_blur = 1.0;  ///< σ of the Gaussian blur of the edge map, px (SPEC: 1 px)
+
+  // --- narrow band (SPEC §2.3) ---------------------------------------------
+  /// Only pixels within band_radius px of a boundary of the starting labels
+  /// (the best unary label per pixel; a boundary pixel has a neighbour of
+  /// Eq. 13 with another label), or whose label is uncertain, or that no
+  /// layer reaches, may change in the graph cut; the others keep their
+  /// starting label. false: every character pixel is free.
+  bool narrow_band = true;
+  /// [choice] n, the reach of the window of Eq. 12 (on the test characters
+  /// the labels are the same as with every pixel free).
+  double band_radius = 5.0;
+  /// A pixel is uncertain when the second-best unary cost is less than this
+  /// far (in units of w_unary) above the best one.
+  double certain_gap = 0.5;
+
+  /// [choice, for speed] A pixel reached by some layer may only take the
+  /// layers that reach it (c_l(p) > 0: the others cost the maximum unary
+  /// w_unary) and the starting labels within band_radius px (a square), so
+  /// that a part of a layer its puppet layer does not cover (disoccluded,
+  /// still to be textured, SPEC §2.5) can still be labelled with it.
+  /// Unreached pixels may take any layer. Each expansion move then holds only
+  /// the pixels near its layer. Needs at most 64 layers (else ignored).
+  bool restrict_labels = true;
+
+  int max_cycles = 20;  ///< α-expansion cycles over the labels, at most
+};
+
+/// What segment_layers computes. Images are the target's size W×H.
+struct LayerSegmentation {
+  LabelImage labels;                ///< the layer index per character pixel, −1 for background
+  LabelImage initial;               ///< the starting labels (best unary, unreached pixels filled), −1 background
+  /// Per layer: c_l(p) = 1 − the difference of Eq. 12, 0 where no point of
+  /// the layer lands within n px, and 0 on the background.
+  std::vector<ImageF> confidence;
+  ImageF contour;                   ///< C(p) in [0, 1]
+  std::vector<int> front_to_back;   ///< layer indices, nearest first (the order of Eq. 11)
+  Mask free;                        ///< 255 where the graph cut could change the label
+  double energy = 0;                ///< E(labels) of Eq. 14
+  double initial_energy = 0;        ///< E(initial)
+  int character_pixels = 0;
+  int free_pixels = 0;
+  int graph_nodes = 0;              ///< nodes of the α-expansion (free pixels and their fixed neighbours)
+  int graph_edges = 0;
+  int moves = 0;                    ///< expansion moves solved
+  bool converged = false;
+  double seconds = 0;               ///< wall time of segment_layers
+  double seconds_terms = 0;         ///< of which: confidences and contour probability
+  double seconds_graph = 0;         ///< starting labels, band, pairwise weights
+  double seconds_cut = 0;           ///< α-expansion
+};
+
+namespace detail {
+namespace segment {
+
+/// Layers nearest first: depth ascending; among equal depths the later index
+/// first (the renderer draws it last, on top).
+inline std::vector<int> front_to_back(const Puppet& puppet) {
+  std::vector<int> order = puppet.back_to_front();
+  std::reverse(order.begin(), order.end());
+  return order;
+}
+
+inline void check_target(const ImageF& rgb, const Mask& mask, const char* who) {
+  if (rgb.empty() || rgb.channels != 3) throw std::invalid_argument(std::string(who) + ": the target must be RGB");
+  if (mask.width != rgb.width || mask.height != rgb.height || mask.channels != 1)
+    throw std::invalid_argument(std::string(who) + ": the target mask must be W×H×1 like the frame");
+}
+
+/// Calls visit(x, y, px, py) for every opaque reference pixel (x, y) of the
+/// layer covered by its mesh, with (px, py) = P(Θ, (x, y)) from the posed
+/// vertices (the affine map of the face holding the pixel).
+template <class Visit>
+void for_each_posed_pixel(const Layer& layer, const Eigen::MatrixX2d& posed, Visit&& visit) {
+  const int W = layer.alpha.width, H = layer.alpha.height;
+  if (W <= 0 || H <= 0) return;
+  Mask seen(W, H, 1, 0);
+  const Eigen::MatrixX2d& R = layer.mesh.V;
+  for (int f = 0; f < layer.mesh.face_count(); ++f) {
+    const int i = layer.mesh.F(f, 0), j = layer.mesh.F(f, 1), k = layer.mesh.F(f, 2);
+    const Vec2d a = R.row(i).transpose(), b = R.row(j).transpose(), c = R.row(k).transpose();
+    const Vec2d pa = posed.row(i).transpose(), pb = posed.row(j).transpose(), pc = posed.row(k).transpose();
+    lpuppet::detail::rasterize_triangle(a, b, c, W, H, [&](int x, int y, double l0, double l1, double l2) {
+      std::uint8_t& s = seen(x, y);
+      if (s) return;
+      s = 1;
+      if (layer.alpha(x, y) < 128) return;
+      const Vec2d p = l0 * pa + l1 * pb + l2 * pc;
+      visit(x, y, p.x(), p.y());
+    });
+  }
+}
+
+/// Calls visit(x, y, rx, ry) for every target pixel (x, y) of a W×H frame
+/// covered by the layer's posed mesh (the first face that covers it), with
+/// (rx, ry) = P⁻¹(Θ, (x, y)), the reference point on the layer.
+template <class Visit>
+void for_each_covered_pixel(const Layer& layer, const Eigen::MatrixX2d& posed, int W, int H, Visit&& visit) {
+  if (W <= 0 || H <= 0) return;
+  Mask seen(W, H, 1, 0);
+  const Eigen::MatrixX2d& R = layer.mesh.V;
+  for (int f = 0; f < layer.mesh.face_count(); ++f) {
+    const int i = layer.mesh.F(f, 0), j = layer.mesh.F(f, 1), k = layer.mesh.F(f, 2);
+    const Vec2d a = posed.row(i).transpose(), b = posed.row(j).transpose(), c = posed.row(k).transpose();
+    const Vec2d ra = R.row(i).transpose(), rb = R.row(j).transpose(), rc = R.row(k).transpose();
+    lpuppet::detail::rasterize_triangle(a, b, c, W, H, [&](int x, int y, double l0, double l1, double l2) {
+      std::uint8_t& s = seen(x, y);
+      if (s) return;
+      s = 1;
+      const Vec2d r = l0 * ra + l1 * rb + l2 * rc;
+      visit(x, y, r.x(), r.y());
+    });
+  }
+}
+
+/// Whether a reference point lies on the opaque part of the layer (bilinear alpha ≥ 128).
+inline bool opaque_at(const Layer& layer, double rx, double ry) {
+  if (rx < -0.5 || ry < -0.5 || rx > layer.alpha.width - 0.5 || ry > layer.alpha.height - 0.5) return false;
+  double a;
+  sample_bilinear<double>(layer.alpha, rx, ry, &a);
+  return a >= 127.5;
+}
+
+/// Window sums by an integral image: out(x, y) = Σ of in over the (2n+1)²
+/// square around (x, y) clipped to [x0, x1] × [y0, y1] (the region where `in`
+/// may be non-zero), for (x, y) in that region grown by n.
+struct BoxSum {
+  std::vector<double> integral;
+  int x0 = 0, y0 = 0, w = 0, h = 0;  // region of `in`
+
+  /// @param get  double(x, y) for x in [x0, x1], y in [y0, y1]
+  template <class Get>
+  void build(int rx0, int ry0, int rx1, int ry1, Get&& get) {
+    x0 = rx0;
+    y0 = ry0;
+    w = rx1 - rx0 + 1;
+    h = ry1 - ry0 + 1;
+    integral.assign(static_cast<std::size_t>(w + 1) * static_cast<std::size_t>(h + 1), 0.0);
+    for (int y = 0; y < h; ++y) {
+      double row = 0;
+      double* dst = integral.data() + static_cast<std::size_t>(y + 1) * (w + 1);
+      const double* up = dst - (w + 1);
+      for (int x = 0; x < w; ++x) {
+        row += get(x0 + x, y0 + y);
+        dst[x + 1] = up[x + 1] + row;
+      }
+    }
+  }
+  /// Σ over [xa, xb] × [ya, yb] (clipped to the region).
+  double sum(int xa, int ya, int xb, int yb) const {
+    xa = std::max(xa - x0, 0);
+    ya = std::max(ya - y0, 0);
+    xb = std::min(xb - x0, w - 1);
+    yb = std::min(yb - y0, h - 1);
+    if (xa > xb || ya > yb) return 0.0;
+    const std::size_t W1 = static_cast<std::size_t>(w + 1);
+    return integral[(yb + 1) * W1 + (xb + 1)] - integral[ya * W1 + (xb + 1)] - integral[(yb + 1) * W1 + xa] +
+           integral[ya * W1 + xa];
+  }
+};
+
+/// One character pixel's neighbours: the offsets (dx, dy) with 0 < dx² + dy² ≤ r²,
+/// the half (dy > 0, or dy = 0 and dx > 0) that lists each pair once.
+inline std::vector<std::array<int, 2>> half_disc(double radius) {
+  std::vector<std::array<int, 2>> out;
+  const int r = static_cast<int>(std::floor(radius + 1e-9));
+  for (int dy = 0; dy <= r; ++dy)
+    for (int dx = -r; dx <= r; ++dx) {
+      if (dy == 0 && dx <= 0) continue;
+      if (dx * dx + dy * dy <= radius * radius + 1e-9) out.push_back({dx, dy});
+    }
+  return out;
+}
+
+/// E_u(p, l) of Eq. 11 for every layer at pixel index i (see unary_costs).
+/// @param out  #layers values
+inline void unary_at(const std::vector<ImageF>& confidence, const std::vector<int>& front_to_back, std::size_t i,
+                     double w_unary, bool front_priority, float* out) {
+  double acc = 0;
+  for (int l : front_to_back) {
+    const double c = confidence[static_cast<std::size_t>(l)].data[i];
+    out[l] = static_cast<float>(w_unary * (1.0 - (1.0 - std::clamp(acc, 0.0, 1.0)) * c));
+    if (front_priority) acc += c;
+  }
+}
+
+}  // namespace segment
+}  // namespace detail
+
+/// Per layer, the confidence c_l(p) = 1 − difference of Eq. 12 over the
+/// target: the mean, over the opaque reference points q of layer l whose
+/// P(Θ, q) lands (rounded) within the (2n+1)² window of p, of
+///   d(q) = m ‖I_l(q) − f(P(Θ,q))‖/√3 + (1 − m),
+/// m the target mask at P(Θ, q) (bilinear, in [0, 1]: a point landing off the
+/// character has the maximum difference 1), f sampled bilinearly; points
+/// landing off the frame are skipped. With options.empty_penalty, a
+/// character pixel that the posed opaque part of l does not cover (and no
+/// point of l lands on) counts as one point with d = 1.
+/// c_l = 0 where no point of l lands within the window and on the
+/// background (mask < 128). Each point's d is
+/// splatted into per-layer sum and count images, then box-filtered.
+/// @param rgb   W×H×3 target, [0, 1]
+/// @param mask  W×H target character mask (≥ 128: character)
+/// @return one W×H×1 image per layer
+inline std::vector<ImageF> layer_confidences(const Puppet& puppet, const Pose& pose, const ImageF& rgb,
+                                             const Mask& mask, const LayerSegmentationOptions& options = {}) {
+  detail::segment::check_target(rgb, mask, "layer_confidences");
+  if (!pose.fits(puppet)) throw std::invalid_argument("layer_confidences: the pose does not fit the puppet");
+  if (options.window < 0) throw std::invalid_argument("layer_confidences: negative window");
+  const int W = rgb.width, H = rgb.height, n = options.window;
+  const std::vector<Eigen::MatrixX2d> posed = posed_vertices(puppet, pose);
+  std::vector<ImageF> out;
+  out.reserve(puppet.layers.size());
+  std::vector<float> sum(static_cast<std::size_t>(W) * H), cnt(static_cast<std::size_t>(W) * H);
+  detail::segment::BoxSum box_sum, box_cnt;
+  const double inv_sqrt3 = 1.0 / std::sqrt(3.0);
+  // Coverage of the target by each layer's posed opaque part (for the empties).
+  std::vector<std::uint8_t> covered;
+  for (int l = 0; l < puppet.layer_count(); ++l) {
+    const Layer& layer = puppet.layers[static_cast<std::size_t>(l)];
+    ImageF conf(W, H, 1, 0.f);
+    std::fill(sum.begin(), sum.end(), 0.f);
+    std::fill(cnt.begin(), cnt.end(), 0.f);
+    int bx0 = W, by0 = H, bx1 = -1, by1 = -1;
+    detail::segment::for_each_posed_pixel(layer, posed[static_cast<std::size_t>(l)],
+                                          [&](int x, int y, double px, double py) {
+      const int ix = static_cast<int>(std::lround(px)), iy = static_cast<int>(std::lround(py));
+      if (ix < 0 || iy < 0 || ix >= W || iy >= H) return;
+      double m;
+      sample_bilinear<double>(mask, px, py, &m);
+      m = std::clamp(m / 255.0, 0.0, 1.0);
+      double d = 1.0;
+      if (m > 0) {
+        double f[3];
+        sample_bilinear<double>(rgb, px, py, f);
+        const float* I = layer.texture.pixel(x, y);
+        const double e0 = I[0] - f[0], e1 = I[1] - f[1], e2 = I[2] - f[2];
+        d = m * std::min(1.0, std::sqrt(e0 * e0 + e1 * e1 + e2 * e2) * inv_sqrt3) + (1.0 - m);
+      }
+      const std::size_t i = static_cast<std::size_t>(iy) * W + ix;
+      sum[i] += static_cast<float>(d);
+      cnt[i] += 1.f;
+      bx0 = std::min(bx0, ix);
+      by0 = std::min(by0, iy);
+      bx1 = std::max(bx1, ix);
+      by1 = std::max(by1, iy);
+    });
+    if (bx1 >= 0) {
+      // Windows that see a point of l are centred within n of the landing
+      // box; they reach 2n beyond it, where the empties are counted.
+      const int ex0 = std::max(0, bx0 - n), ey0 = std::max(0, by0 - n);
+      const int ex1 = std::min(W - 1, bx1 + n), ey1 = std::min(H - 1, by1 + n);
+      const int rx0 = std::max(0, bx0 - 2 * n), ry0 = std::max(0, by0 - 2 * n);
+      const int rx1 = std::min(W - 1, bx1 + 2 * n), ry1 = std::min(H - 1, by1 + 2 * n);
+      if (options.empty_penalty) {
+        // By the posed mesh, so that the holes of the splatting are not empties.
+        covered.assign(static_cast<std::size_t>(W) * H, 0);
+        detail::segment::for_each_covered_pixel(layer, posed[static_cast<std::size_t>(l)], W, H,
+                                                [&](int x, int y, double rx, double ry) {
+          if (detail::segment::opaque_at(layer, rx, ry)) covered[static_cast<std::size_t>(y) * W + x] = 1;
+        });
+        for (int y = ry0; y <= ry1; ++y)
+          for (int x = rx0; x <= rx1; ++x) {
+            const std::size_t i = static_cast<std::size_t>(y) * W + x;
+            if (cnt[i] == 0.f && !covered[i] && mask.data[i] >= 128) {
+              sum[i] = 1.f;
+              cnt[i] = 1.f;
+            }
+          }
+      }
+      box_sum.build(rx0, ry0, rx1, ry1, [&](int x, int y) { return double(sum[static_cast<std::size_t>(y) * W + x]); });
+      box_cnt.build(rx0, ry0, rx1, ry1, [&](int x, int y) { return double(cnt[static_cast<std::size_t>(y) * W + x]); });
+      // A window with empties but no point of l has the mean 1: c = 0 as required.
+      for (int y = ey0; y <= ey1; ++y)
+        for (int x = ex0; x <= ex1; ++x) {
+          if (mask(x, y) < 128) continue;
+          const double c = box_cnt.sum(x - n, y - n, x + n, y + n);
+          if (c <= 0) continue;
+          const double s = box_sum.sum(x - n, y - n, x + n, y + n);
+          conf(x, y) = static_cast<float>(std::clamp(1.0 - s / c, 0.0, 1.0));
+        }
+    }
+    out.push_back(std::move(conf));
+  }
+  return out;
+}
+
+/// The contour probability C of Eq. 13: Canny edges (OpenCV, L2 gradient,
+/// 3×3 Sobel; on the colour image, the gradient of the strongest channel) of
+/// the target composited over black by the mask, with the hysteresis
+/// thresholds at the given percentiles of the non-zero gradient magnitudes
+/// over the character pixels, blurred by a Gaussian of
+/// σ = contour_blur px and scaled to [0, 1] by its maximum. 0 everywhere when
+/// there is no edge.
+inline ImageF contour_probability(const ImageF& rgb, const Mask& mask, const LayerSegmentationOptions& options = {}) {
+  detail::segment::check_target(rgb, mask, "contour_probability");
+  const int W = rgb.width, H = rgb.height;
+  ImageF out(W, H, 1, 0.f);
+  // Work on the character's box grown past the reach of the Sobel, Canny and
+  // blur kernels (the composite is black, so constant, outside it).
+  int x0 = W, y0 = H, x1 = -1, y1 = -1;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x)
+      if (mask(x, y) > 0) {
+        x0 = std::min(x0, x);
+        x1 = std::max(x1, x);
+        y0 = std::min(y0, y);
+        y1 = std::max(y1, y);
+      }
+  if (x1 < 0) return out;
+  const int margin = 4 + static_cast<int>(std::ceil(3 * std::max(0.0, options.contour_blur)));
+  x0 = std::max(0, x0 - margin);
+  y0 = std::max(0, y0 - margin);
+  x1 = std::min(W - 1, x1 + margin);
+  y1 = std::min(H - 1, y1 + margin);
+  const int w = x1 - x0 + 1, h = y1 - y0 + 1;
+  cv::Mat img(h, w, CV_8UC3);
+  for (int y = 0; y < h; ++y) {
+    std::uint8_t* row = img.ptr<std::uint8_t>(y);
+    for (int x = 0; x < w; ++x) {
+      const float* c = rgb.pixel(x0 + x, y0 + y);
+      const double m = mask(x0 + x, y0 + y) / 255.0;
+      for (int ch = 0; ch < 3; ++ch)
+        row[3 * x + ch] = static_cast<std::uint8_t>(std::lround(std::clamp(c[ch] * m, 0.0, 1.0) * 255.0));
+    }
+  }
+  // The gradient Canny uses on a colour image: per pixel the channel with the
+  // largest L2 Sobel magnitude.
+  cv::Mat gx, gy;
+  cv::Sobel(img, gx, CV_16S, 1, 0, 3);
+  cv::Sobel(img, gy, CV_16S, 0, 1, 3);
+  std::vector<float> mags;
+  for (int y = 0; y < h; ++y) {
+    const std::int16_t* ax = gx.ptr<std::int16_t>(y);
+    const std::int16_t* ay = gy.ptr<std::int16_t>(y);
+    for (int x = 0; x < w; ++x) {
+      if (mask(x0 + x, y0 + y) < 128) continue;
+      int m = 0;
+      for (int ch = 0; ch < 3; ++ch)
+        m = std::max(m, int(ax[3 * x + ch]) * ax[3 * x + ch] + int(ay[3 * x + ch]) * ay[3 * x + ch]);
+      if (m > 0) mags.push_back(std::sqrt(static_cast<float>(m)));
+    }
+  }
+  if (mags.empty()) return out;
+  auto percentile = [&](double q) {
+    const std::size_t k = std::min(mags.size() - 1, static_cast<std::size_t>(std::clamp(q, 0.0, 1.0) * (mags.size() - 1)));
+    std::nth_element(mags.begin(), mags.begin() + static_cast<std::ptrdiff_t>(k), mags.end());
+    return static_cast<double>(mags[k]);
+  };
+  const double lo = percentile(options.canny_low_percentile);
+  const double hi = std::max(lo, percentile(options.canny_high_percentile));
+  cv::Mat edges, blurred;
+  cv::Canny(img, edges, lo, hi, 3, true);
+  edges.convertTo(blurred, CV_32F, 1.0 / 255.0);
+  if (options.contour_blur > 0) cv::GaussianBlur(blurred, blurred, cv::Size(0, 0), options.contour_blur);
+  double maxv = 0;
+  cv::minMaxLoc(blurred, nullptr, &maxv);
+  if (!(maxv > 0)) return out;
+  for (int y = 0; y < h; ++y) {
+    const float* row = blurred.ptr<float>(y);
+    for (int x = 0; x < w; ++x) out(x0 + x, y0 + y) = static_cast<float>(std::clamp(row[x] / maxv, 0.0, 1.0));
+  }
+  return out;
+}
+
+/// The unary costs of Eq. 11, front layer first:
+///   E_u(p, l_j) = w_unary (1 − (1 − clamp(Σ_{k<j} c_{l_k}(p), 0, 1)) c_{l_j}(p));
+/// without front_priority the sum is left out: w_unary (1 − c_{l_j}(p)).
+/// @param confidence     per layer, W×H (layer_confidences)
+/// @param front_to_back  the layer indices, nearest first
+/// @return W×H×#layers, 0 on the background
+inline ImageF unary_costs(const std::vector<ImageF>& confidence, const std::vector<int>& front_to_back,
+                          const Mask& mask, double w_unary = 1.0, bool front_priority = true) {
+  const int L = static_cast<int>(confidence.size());
+  if (L == 0 || static_cast<int>(front_to_back.size()) != L)
+    throw std::invalid_argument("unary_costs: need one confidence image per layer and every layer in the order");
+  const int W = mask.width, H = mask.height;
+  for (const ImageF& c : confidence)
+    if (c.width != W || c.height != H) throw std::invalid_argument("unary_costs: confidence and mask sizes differ");
+  ImageF out(W, H, L, 0.f);
+  for (std::size_t i = 0; i < mask.data.size(); ++i)
+    if (mask.data[i] >= 128)
+      detail::segment::unary_at(confidence, front_to_back, i, w_unary, front_priority,
+                                out.data.data() + i * static_cast<std::size_t>(L));
+  return out;
+}
+
+/// The pairwise weight of Eq. 13 for target pixels p = (px, py), q = (qx, qy):
+///   w_pair exp(−‖f(p) − f(q)‖²/σ_c²) exp(−‖p − q‖²/σ_e²) exp(−max(C(p), C(q))²/σ_d²),
+/// paid when their labels differ (the last factor is 1 without contour_aware).
+inline double pair_weight(const ImageF& rgb, const ImageF& contour, int px, int py, int qx, int qy,
+                          const LayerSegmentationOptions& o = {}) {
+  const float* a = rgb.pixel(px, py);
+  const float* b = rgb.pixel(qx, qy);
+  const double d0 = a[0] - b[0], d1 = a[1] - b[1], d2 = a[2] - b[2];
+  const double dc2 = d0 * d0 + d1 * d1 + d2 * d2;
+  const double de2 = double(px - qx) * (px - qx) + double(py - qy) * (py - qy);
+  double e = dc2 / (o.sigma_c * o.sigma_c) + de2 / (o.sigma_e * o.sigma_e);
+  if (o.contour_aware) {
+    const double c = std::max(contour(px, py), contour(qx, qy));
+    e += c * c / (o.sigma_d * o.sigma_d);
+  }
+  return o.w_pair * std::exp(-e);
+}
+
+/// E(L) of Eq. 14 for any labelling of the character pixels: Σ_p E_u(p, L(p))
+/// + Σ over the pairs within pair_radius with different labels of Eq. 13.
+/// @param seg     a segmentation of the frame (its confidences, layer order and
+///                contour are used; options as for it)
+/// @param rgb     the target it was computed from
+/// @param labels  W×H, a layer index on every pixel seg labels, ignored elsewhere
+inline double layer_energy(const LayerSegmentation& seg, const ImageF& rgb, const LabelImage& labels,
+                           const LayerSegmentationOptions& options = {}) {
+  const int W = seg.labels.width, H = seg.labels.height, L = static_cast<int>(seg.confidence.size());
+  if (labels.width != W || labels.height != H || rgb.width != W || rgb.height != H)
+    throw std::invalid_argument("layer_energy: sizes differ");
+  const std::vector<std::array<int, 2>> offsets = detail::segment::half_disc(options.pair_radius);
+  std::vector<float> u(static_cast<std::size_t>(L));
+  double e = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      if (seg.labels(x, y) < 0) continue;
+      const int a = labels(x, y);
+      if (a < 0 || a >= L) throw std::invalid_argument("layer_energy: a character pixel has no layer label");
+      detail::segment::unary_at(seg.confidence, seg.front_to_back, static_cast<std::size_t>(y) * W + x,
+                                options.w_unary, options.front_priority, u.data());
+      e += u[static_cast<std::size_t>(a)];
+      for (const auto& o : offsets) {
+        const int qx = x + o[0], qy = y + o[1];
+        if (!seg.labels.contains(qx, qy) || seg.labels(qx, qy) < 0 || labels(qx, qy) == a) continue;
+        e += pair_weight(rgb, seg.contour, x, y, qx, qy, options);
+      }
+    }
+  return e;
+}
+
+/// Segments the character pixels of a target frame into the layers of a
+/// puppet registered at `pose` (SPEC §2.3): confidences (Eq. 12), unary costs
+/// (Eq. 11), contour probability and pairwise weights (Eq. 13), then
+/// α-expansion on the energy of Eq. 14 from the best unary label, with the
+/// narrow band of the options.
+/// @param puppet  a built puppet
+/// @param pose    its pose in the frame (must fit)
+/// @param rgb     W×H×3 frame, colours in [0, 1]
+/// @param mask    W×H character mask (≥ 128: character; the rest is background)
+inline LayerSegmentation segment_layers(const Puppet& puppet, const Pose& pose, const ImageF& rgb, const Mask& mask,
+                                        const LayerSegmentationOptions& options = {}) {
+  const auto t0 = std::chrono::steady_clock::now();
+  detail::segment::check_target(rgb, mask, "segment_layers");
+  if (puppet.layer_count() == 0) throw std::invalid_argument("segment_layers: the puppet has no layer");
+  const int W = rgb.width, H = rgb.height, L = puppet.layer_count();
+  const std::size_t N = static_cast<std::size_t>(W) * H;
+  LayerSegmentation seg;
+  seg.front_to_back = detail::segment::front_to_back(puppet);
+  seg.confidence = layer_confidences(puppet, pose, rgb, mask, options);
+  seg.contour = options.contour_aware ? contour_probability(rgb, mask, options) : ImageF(W, H, 1, 0.f);
+  seg.labels = LabelImage(W, H, 1, -1);
+  seg.free = Mask(W, H, 1, 0);
+  const auto t1 = std::chrono::steady_clock::now();
+  std::vector<float> ubuf(static_cast<std::size_t>(L));  // E_u(p, ·) of one pixel
+  // The character's bounding box: every loop below stays inside it.
+  int cx0 = W, cy0 = H, cx1 = -1, cy1 = -1;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x)
+      if (mask(x, y) >= 128) {
+        cx0 = std::min(cx0, x);
+        cx1 = std::max(cx1, x);
+        cy0 = std::min(cy0, y);
+        cy1 = std::max(cy1, y);
+      }
+
+  // Starting labels: the best unary among the layers that reach the pixel
+  // (ties: the nearer layer); how certain it is.
+  LabelImage& init = seg.initial;
+  init = LabelImage(W, H, 1, -1);
+  std::vector<std::uint8_t> uncertain(N, 0), unreached(N, 0);
+  const bool restrict = options.restrict_labels && L <= 64;
+  std::vector<std::uint64_t> allowed;  // with restrict: per pixel, the labels it may take
+  std::vector<int> queue;
+  bool any_unreached = false;
+  for (int y = cy0; y <= cy1; ++y)
+    for (int x = cx0; x <= cx1; ++x) {
+      if (mask(x, y) < 128) continue;
+      ++seg.character_pixels;
+      const std::size_t i = static_cast<std::size_t>(y) * W + x;
+      bool reached = false;
+      for (int l = 0; l < L; ++l) reached = reached || seg.confidence[static_cast<std::size_t>(l)](x, y) > 0.f;
+      if (!reached) {
+        unreached[i] = 1;
+        any_unreached = true;
+        continue;
+      }
+      // The best among the layers that reach p (ties: the nearer).
+      detail::segment::unary_at(seg.confidence, seg.front_to_back, i, options.w_unary, options.front_priority,
+                                ubuf.data());
+      const float* u = ubuf.data();
+      int best = -1;
+      double b1 = std::numeric_limits<double>::infinity();
+      for (int l : seg.front_to_back)
+        if (u[l] < b1 && seg.confidence[static_cast<std::size_t>(l)](x, y) > 0.f) {
+          b1 = u[l];
+          best = l;
+        }
+      init(x, y) = best;
+      queue.push_back(static_cast<int>(i));
+    }
+  // Unreached pixels: the label of the nearest reached pixel (breadth first,
+  // 8-neighbours, through the whole frame); none reached: the nearest layer.
+  if (any_unreached) {
+    LabelImage fill = init;
+    for (std::size_t k = 0; k < queue.size(); ++k) {
+      const int i = queue[k], x = i % W, y = i / W;
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int qx = x + dx, qy = y + dy;
+          if (!fill.contains(qx, qy) || fill(qx, qy) >= 0) continue;
+          fill(qx, qy) = fill(x, y);
+          queue.push_back(qy * W + qx);
+        }
+    }
+    for (std::size_t i = 0; i < N; ++i)
+      if (unreached[i]) init.data[i] = fill.data[i] >= 0 ? fill.data[i] : seg.front_to_back.front();
+  }
+
+  // The labels each pixel may take (restrict_labels), and whether its
+  // starting label is certain: the second best of those is at least
+  // certain_gap above it.
+  if (restrict) {
+    allowed.assign(N, 0);
+    const int bw = std::max(0, cx1 - cx0 + 1), bh = std::max(0, cy1 - cy0 + 1);
+    const int r = static_cast<int>(std::ceil(options.band_radius));
+    const cv::Mat square = cv::getStructuringElement(cv::MORPH_RECT, cv::Size(2 * r + 1, 2 * r + 1));
+    cv::Mat mine(bh, bw, CV_8U), grown;
+    for (int l = 0; l < L && bw > 0 && bh > 0; ++l) {
+      const std::uint64_t bit = std::uint64_t(1) << l;
+      const ImageF& c = seg.confidence[static_cast<std::size_t>(l)];
+      for (int y = cy0; y <= cy1; ++y) {
+        std::uint8_t* row = mine.ptr<std::uint8_t>(y - cy0);
+        for (int x = cx0; x <= cx1; ++x) {
+          const std::size_t i = static_cast<std::size_t>(y) * W + x;
+          row[x - cx0] = init.data[i] == l ? 255 : 0;
+          if (c.data[i] > 0.f) allowed[i] |= bit;
+        }
+      }
+      cv::dilate(mine, grown, square);
+      for (int y = cy0; y <= cy1; ++y) {
+        const std::uint8_t* row = grown.ptr<std::uint8_t>(y - cy0);
+        for (int x = cx0; x <= cx1; ++x)
+          if (row[x - cx0]) allowed[static_cast<std::size_t>(y) * W + x] |= bit;
+      }
+    }
+    for (std::size_t i = 0; i < N; ++i)
+      if (unreached[i]) allowed[i] = ~std::uint64_t(0);
+  }
+  for (int y = cy0; y <= cy1; ++y)
+    for (int x = cx0; x <= cx1; ++x) {
+      const std::size_t i = static_cast<std::size_t>(y) * W + x;
+      if (mask.data[i] < 128 || unreached[i]) continue;
+      detail::segment::unary_at(seg.confidence, seg.front_to_back, i, options.w_unary, options.front_priority,
+                                ubuf.data());
+      const float* u = ubuf.data();
+      const int best = init.data[i];
+      double b2 = std::numeric_limits<double>::infinity();
+      for (int l = 0; l < L; ++l)
+        if (l != best && (!restrict || (allowed[i] >> l & 1u))) b2 = std::min(b2, double(u[l]));
+      uncertain[i] = !(b2 - u[best] >= options.certain_gap * options.w_unary);
+    }
+
+  // Free pixels: near a boundary of the starting labels, uncertain, or unreached.
+  const std::vector<std::array<int, 2>> half = detail::segment::half_disc(options.pair_radius);
+  std::vector<std::uint8_t> is_free(N, 0);
+  if (!options.narrow_band) {
+    for (std::size_t i = 0; i < N; ++i) is_free[i] = mask.data[i] >= 128;
+  } else {
+    // Over the character's box (every boundary pixel is a character pixel).
+    const int bw = std::max(0, cx1 - cx0 + 1), bh = std::max(0, cy1 - cy0 + 1);
+    cv::Mat not_boundary(bh, bw, CV_8U, cv::Scalar(255)), dist;
+    for (int y = cy0; y <= cy1; ++y)
+      for (int x = cx0; x <= cx1; ++x) {
+        const int a = init(x, y);
+        if (a < 0) continue;
+        for (const auto& o : half) {
+          const int qx = x + o[0], qy = y + o[1];
+          if (!init.contains(qx, qy)) continue;
+          const int b = init(qx, qy);
+          if (b >= 0 && b != a) {
+            not_boundary.at<std::uint8_t>(y - cy0, x - cx0) = 0;
+            not_boundary.at<std::uint8_t>(qy - cy0, qx - cx0) = 0;
+          }
+        }
+      }
+    if (bw > 0 && bh > 0) cv::distanceTransform(not_boundary, dist, cv::DIST_L2, cv::DIST_MASK_5);
+    for (int y = cy0; y <= cy1; ++y) {
+      const float* d = dist.ptr<float>(y - cy0);
+      for (int x = cx0; x <= cx1; ++x) {
+        const std::size_t i = static_cast<std::size_t>(y) * W + x;
+        if (mask.data[i] < 128) continue;
+        is_free[i] = d[x - cx0] <= options.band_radius || uncertain[i] || unreached[i];
+      }
+    }
+  }
+
+  // The graph: free pixels and the fixed pixels within pair_radius of them.
+  std::vector<int> node(N, -1);
+  std::vector<int> pixel_of;
+  {
+    std::vector<std::uint8_t> needed(N, 0);
+    const int r = static_cast<int>(std::floor(options.pair_radius + 1e-9));
+    const double r2 = options.pair_radius * options.pair_radius + 1e-9;
+    for (int y = cy0; y <= cy1; ++y)
+      for (int x = cx0; x <= cx1; ++x) {
+        if (!is_free[static_cast<std::size_t>(y) * W + x]) continue;
+        for (int dy = -r; dy <= r; ++dy)
+          for (int dx = -r; dx <= r; ++dx) {
+            const int qx = x + dx, qy = y + dy;
+            if (dx * dx + dy * dy > r2 || qx < 0 || qy < 0 || qx >= W || qy >= H) continue;
+            const std::size_t j = static_cast<std::size_t>(qy) * W + qx;
+            if (mask.data[j] >= 128) needed[j] = 1;
+          }
+      }
+    for (std::size_t i = 0; i < N; ++i)
+      if (needed[i]) {
+        node[i] = static_cast<int>(pixel_of.size());
+        pixel_of.push_back(static_cast<int>(i));
+      }
+  }
+  const int M = static_cast<int>(pixel_of.size());
+  std::vector<PairwiseTerm> edges;
+  edges.reserve(static_cast<std::size_t>(M) * half.size());
+  const double min_w = options.min_pair_weight * options.w_pair;
+  for (int u = 0; u < M; ++u) {
+    const int i = pixel_of[static_cast<std::size_t>(u)], x = i % W, y = i / W;
+    for (const auto& o : half) {
+      const int qx = x + o[0], qy = y + o[1];
+      if (qx < 0 || qy < 0 || qx >= W || qy >= H) continue;
+      const std::size_t j = static_cast<std::size_t>(qy) * W + qx;
+      const int v = node[j];
+      if (v < 0 || !(is_free[static_cast<std::size_t>(i)] || is_free[j])) continue;
+      const double w = pair_weight(rgb, seg.contour, x, y, qx, qy, options);
+      if (w > 0 && w >= min_w) edges.push_back(PairwiseTerm{u, v, w});
+    }
+  }
+  std::vector<double> costs(static_cast<std::size_t>(M) * L);
+  const double inf = std::numeric_limits<double>::infinity();
+  AlphaExpansionOptions ao;
+  ao.initial_labels.resize(static_cast<std::size_t>(M));
+  ao.band.resize(static_cast<std::size_t>(M));
+  ao.max_cycles = options.max_cycles;
+  for (int u = 0; u < M; ++u) {
+    const std::size_t i = static_cast<std::size_t>(pixel_of[static_cast<std::size_t>(u)]);
+    detail::segment::unary_at(seg.confidence, seg.front_to_back, i, options.w_unary, options.front_priority,
+                              ubuf.data());
+    const float* c = ubuf.data();
+    for (int l = 0; l < L; ++l)
+      costs[static_cast<std::size_t>(u) * L + l] = restrict && !(allowed[i] >> l & 1u) ? inf : double(c[l]);
+    ao.initial_labels[static_cast<std::size_t>(u)] = init.data[i];
+    ao.band[static_cast<std::size_t>(u)] = is_free[i];
+  }
+  // Pixels outside the graph keep their starting labels; their unary costs
+  // are a constant of the energy (no pair of two of them has different labels).
+  double outside = 0;
+  for (std::size_t i = 0; i < N; ++i) {
+    if (mask.data[i] < 128) continue;
+    seg.labels.data[i] = init.data[i];
+    if (node[i] < 0) {
+      detail::segment::unary_at(seg.confidence, seg.front_to_back, i, options.w_unary, options.front_priority,
+                                ubuf.data());
+      outside += ubuf[static_cast<std::size_t>(init.data[i])];
+    }
+    if (is_free[i]) {
+      seg.free.data[i] = 255;
+      ++seg.free_pixels;
+    }
+  }
+  seg.graph_nodes = M;
+  seg.graph_edges = static_cast<int>(edges.size());
+  const auto t2 = std::chrono::steady_clock::now();
+  if (M > 0) {
+    AlphaExpansion<DenseUnary> ae(M, L, DenseUnary{costs.data(), L}, edges);
+    seg.initial_energy = outside + ae.energy(ao.initial_labels);
+    const AlphaExpansionResult r = ae.minimize(ao);
+    for (int u = 0; u < M; ++u)
+      seg.labels.data[static_cast<std::size_t>(pixel_of[static_cast<std::size_t>(u)])] = r.labels[static_cast<std::size_t>(u)];
+    seg.energy = outside + r.energy;
+    seg.moves = r.moves;
+    seg.converged = r.converged;
+  } else {
+    seg.initial_energy = seg.energy = outside;
+    seg.converged = true;
+  }
+  const auto t3 = std::chrono::steady_clock::now();
+  seg.seconds = std::chrono::duration<double>(t3 - t0).count();
+  seg.seconds_terms = std::chrono::duration<double>(t1 - t0).count();
+  seg.seconds_graph = std::chrono::duration<double>(t2 - t1).count();
+  seg.seconds_cut = std::chrono::duration<double>(t3 - t2).count();
+  return seg;
+}
+
+/// A colour per layer for pictures of a segmentation (distinct hues by the
+/// golden angle, fixed by the index).
+inline std::array<float, 3> layer_color(int layer) {
+  const double h = std::fmod(0.61803398874989485 * layer + 0.05, 1.0) * 6.0;
+  const double s = layer % 2 ? 0.65 : 0.9, v = layer % 3 == 2 ? 0.75 : 0.95;
+  const int k = static_cast<int>(h);
+  const double f = h - k, p = v * (1 - s), q = v * (1 - s * f), t = v * (1 - s * (1 - f));
+  double r = v, g = t, b = p;
+  switch (k % 6) {
+    case 0: r = v; g = t; b = p; break;
+    case 1: r = q; g = v; b = p; break;
+    case 2: r = p; g = v; b = t; break;
+    case 3: r = p; g = q; b = v; break;
+    case 4: r = t; g = p; b = v; break;
+    default: r = v; g = p; b = q; break;
+  }
+  return {static_cast<float>(r), static_cast<float>(g), static_cast<float>(b)};
+}
+
+/// The labels as a colour image (layer_color per layer, `background` where −1).
+inline ImageF colorize_labels(const LabelImage& labels, std::array<float, 3> background = {0.f, 0.f, 0.f}) {
+  ImageF out(labels.width, labels.height, 3, 0.f);
+  for (int y = 0; y < labels.height; ++y)
+    for (int x = 0; x < labels.width; ++x) {
+      const int l = labels(x, y);
+      const std::array<float, 3> c = l >= 0 ? layer_color(l) : background;
+      for (int ch = 0; ch < 3; ++ch) out(x, y, ch) = c[static_cast<std::size_t>(ch)];
+    }
+  return out;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/segment/layers.hpp ----
+// ---- begin lpuppet/segment/soft_masks.hpp ----
+/// @file soft_masks.hpp
+/// Soft masks of the layers of a target frame (paper §4.3, Eq. 15–16; SPEC
+/// §2.4): the hard segmentation (layers.hpp) grown, per layer, by the
+/// pixels whose own label is doubtful and that lie near the layer, so that
+/// the next registration step may still match them to it.
+///
+/// - backward confidence (Eq. 15), over the reference frame of layer l: the
+///   target pixels p labelled l are mapped back by the layer's inverse map
+///   P⁻¹(Θ, p) and compared with the texture there; c^b_l(q) = 1 − the mean
+///   difference over those that land (rounded) within the (2n+1)² window of
+///   q, 0 where none lands;
+/// - layer confidence (Eq. 16, the mean instead of the paper's sum so that it
+///   stays on the scale of c(p)): c(l) = ½ (mean of c^b_l over the opaque
+///   reference pixels of l + mean of c_l(p) over the target pixels labelled l);
+/// - the soft mask A_l holds the pixels labelled l, and each character pixel
+///   p with c_{L(p)}(p) < 0.75 c(l) and d(p, L_l) < D exp(−c(l)/σ_ml), d the
+///   distance to the nearest pixel labelled l, D the character's diagonal.
+///
+/// Measured on generated characters (tests/segment/soft_masks.cpp): at the
+/// true pose the masks hold about two thirds of the pixels the hard labels
+/// got wrong, at a pose 3 px / 2° off about a third, and they add about 3.5
+/// times the mislabelled area (mostly doubtful but correct pixels along every
+/// label boundary): SPEC §2.4's "at most twice" is not reached with its
+/// constants, the window of Eq. 12 making every pixel within a few px of a
+/// boundary doubtful.
+
+
+
+namespace lpuppet {
+
+/// The constants of SPEC §2.4, with their defaults and equations.
+struct SoftMaskOptions {
+  int window = 5;                  ///< n of Eq. 15, px (c_l(p) of Eq. 12 comes with the segmentation)
+  double uncertain_factor = 0.75;  ///< p is doubtful when c_{L(p)}(p) < uncertain_factor · c(l)
+  double sigma_ml = 0.25;          ///< σ_ml: reach D exp(−c(l)/σ_ml)
+  double diagonal = 0;             ///< D, px; 0: the diagonal of the character's bounding box in the target
+};
+
+/// Soft masks and the confidences behind them. Per layer l:
+struct SoftMasks {
+  std::vector<Mask> masks;                ///< W×H target: 255 in A_l, else 0 (background always 0)
+  std::vector<ImageF> backward;           ///< reference frame of l: c^b_l(q) (Eq. 15), 0 where no pixel maps near
+  std::vector<double> forward_mean;       ///< mean of c_l(p) over the pixels labelled l (0 if none)
+  std::vector<double> backward_mean;      ///< mean of c^b_l(q) over the opaque reference pixels of l (0 if none)
+  std::vector<double> layer_confidence;   ///< c(l) = (forward_mean + backward_mean) / 2 (Eq. 16)
+  std::vector<double> reach;              ///< D exp(−c(l)/σ_ml), px
+  double diagonal = 0;                    ///< D used
+};
+
+/// The backward confidence of Eq. 15 for one layer, over its reference frame.
+/// @param labels  W×H target labels (the hard segmentation)
+/// @return reference-frame sized image, c^b_l(q) at the opaque pixels q of the layer
+inline ImageF backward_confidence(const Puppet& puppet, const Pose& pose, int layer_index, const ImageF& rgb,
+                                  const Mask& mask, const LabelImage& labels, int window = 5) {
+  detail::segment::check_target(rgb, mask, "backward_confidence");
+  if (!pose.fits(puppet)) throw std::invalid_argument("backward_confidence: the pose does not fit the puppet");
+  if (layer_index < 0 || layer_index >= puppet.layer_count())
+    throw std::out_of_range("backward_confidence: no such layer");
+  if (labels.width != rgb.width || labels.height != rgb.height)
+    throw std::invalid_argument("backward_confidence: labels and frame sizes differ");
+  if (window < 0) throw std::invalid_argument("backward_confidence: negative window");
+  const Layer& layer = puppet.layers[static_cast<std::size_t>(layer_index)];
+  const int W = rgb.width, H = rgb.height, RW = layer.alpha.width, RH = layer.alpha.height, n = window;
+  ImageF out(RW, RH, 1, 0.f);
+  if (RW <= 0 || RH <= 0) return out;
+  Eigen::MatrixX2d posed;
+  {
+    Eigen::Matrix<double, Eigen::Dynamic, 2> v;
+    skin_vertices<double>(layer, pose.layers[static_cast<std::size_t>(layer_index)].data(), v);
+    for (int i = 0; i < v.rows(); ++i)
+      v.row(i) = apply_scale<double>(pose.scale, puppet.centroid, v.row(i).transpose()).transpose();
+    posed = v;
+  }
+  std::vector<float> sum(static_cast<std::size_t>(RW) * RH, 0.f), cnt(static_cast<std::size_t>(RW) * RH, 0.f);
+  int bx0 = RW, by0 = RH, bx1 = -1, by1 = -1;
+  const double inv_sqrt3 = 1.0 / std::sqrt(3.0);
+  detail::segment::for_each_covered_pixel(layer, posed, W, H, [&](int x, int y, double rx, double ry) {
+    if (labels(x, y) != layer_index || mask(x, y) < 128) return;
+    const int ix = static_cast<int>(std::lround(rx)), iy = static_cast<int>(std::lround(ry));
+    if (ix < 0 || iy < 0 || ix >= RW || iy >= RH) return;
+    // A transparent reference point matched to a character pixel: the
+    // maximum difference (the paper's empty against non-empty).
+    double a;
+    sample_bilinear<double>(layer.alpha, rx, ry, &a);
+    a = std::clamp(a / 255.0, 0.0, 1.0);
+    double d = 1.0;
+    if (a > 0) {
+      double I[3];
+      sample_bilinear<double>(layer.texture, rx, ry, I);
+      const float* f = rgb.pixel(x, y);
+      const double e0 = I[0] - f[0], e1 = I[1] - f[1], e2 = I[2] - f[2];
+      d = a * std::min(1.0, std::sqrt(e0 * e0 + e1 * e1 + e2 * e2) * inv_sqrt3) + (1.0 - a);
+    }
+    const std::size_t i = static_cast<std::size_t>(iy) * RW + ix;
+    sum[i] += static_cast<float>(d);
+    cnt[i] += 1.f;
+    bx0 = std::min(bx0, ix);
+    by0 = std::min(by0, iy);
+    bx1 = std::max(bx1, ix);
+    by1 = std::max(by1, iy);
+  });
+  if (bx1 < 0) return out;
+  const int rx0 = std::max(0, bx0 - n), ry0 = std::max(0, by0 - n);
+  const int rx1 = std::min(RW - 1, bx1 + n), ry1 = std::min(RH - 1, by1 + n);
+  detail::segment::BoxSum box_sum, box_cnt;
+  box_sum.build(bx0, by0, bx1, by1, [&](int x, int y) { return double(sum[static_cast<std::size_t>(y) * RW + x]); });
+  box_cnt.build(bx0, by0, bx1, by1, [&](int x, int y) { return double(cnt[static_cast<std::size_t>(y) * RW + x]); });
+  for (int y = ry0; y <= ry1; ++y)
+    for (int x = rx0; x <= rx1; ++x) {
+      if (layer.alpha(x, y) < 128) continue;
+      const double c = box_cnt.sum(x - n, y - n, x + n, y + n);
+      if (c <= 0) continue;
+      out(x, y) = static_cast<float>(std::clamp(1.0 - box_sum.sum(x - n, y - n, x + n, y + n) / c, 0.0, 1.0));
+    }
+  return out;
+}
+
+/// The soft masks of SPEC §2.4 from a hard segmentation of the same frame
+/// at the same pose (segment_layers(puppet, pose, rgb, mask)).
+inline SoftMasks soft_masks(const Puppet& puppet, const Pose& pose, const ImageF& rgb, const Mask& mask,
+                            const LayerSegmentation& seg, const SoftMaskOptions& options = {}) {
+  detail::segment::check_target(rgb, mask, "soft_masks");
+  const int W = rgb.width, H = rgb.height, L = puppet.layer_count();
+  if (seg.labels.width != W || seg.labels.height != H || static_cast<int>(seg.confidence.size()) != L)
+    throw std::invalid_argument("soft_masks: the segmentation is not of this frame and puppet");
+  SoftMasks out;
+  // D: the character's diagonal.
+  int cx0 = W, cy0 = H, cx1 = -1, cy1 = -1;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x)
+      if (mask(x, y) >= 128) {
+        cx0 = std::min(cx0, x);
+        cx1 = std::max(cx1, x);
+        cy0 = std::min(cy0, y);
+        cy1 = std::max(cy1, y);
+      }
+  out.diagonal = options.diagonal > 0 ? options.diagonal
+                 : cx1 >= 0           ? std::hypot(double(cx1 - cx0 + 1), double(cy1 - cy0 + 1))
+                                      : 0.0;
+  // Forward means over the labelled pixels, and each pixel's confidence in its own label.
+  std::vector<double> fs(static_cast<std::size_t>(L), 0.0);
+  std::vector<long> fn(static_cast<std::size_t>(L), 0);
+  std::vector<float> own(static_cast<std::size_t>(W) * H, 0.f);
+  for (std::size_t i = 0; i < own.size(); ++i) {
+    const int a = seg.labels.data[i];
+    if (a < 0 || a >= L) continue;
+    own[i] = seg.confidence[static_cast<std::size_t>(a)].data[i];
+    fs[static_cast<std::size_t>(a)] += own[i];
+    ++fn[static_cast<std::size_t>(a)];
+  }
+  for (int l = 0; l < L; ++l) {
+    const Layer& layer = puppet.layers[static_cast<std::size_t>(l)];
+    out.backward.push_back(backward_confidence(puppet, pose, l, rgb, mask, seg.labels, options.window));
+    const ImageF& b = out.backward.back();
+    double bs = 0;
+    long bn = 0;
+    for (std::size_t i = 0; i < layer.alpha.data.size(); ++i)
+      if (layer.alpha.data[i] >= 128) {
+        bs += b.data[i];
+        ++bn;
+      }
+    const std::size_t k = static_cast<std::size_t>(l);
+    out.forward_mean.push_back(fn[k] ? fs[k] / fn[k] : 0.0);
+    out.backward_mean.push_back(bn ? bs / bn : 0.0);
+    const double c = 0.5 * (out.forward_mean.back() + out.backward_mean.back());
+    out.layer_confidence.push_back(c);
+    out.reach.push_back(out.diagonal * std::exp(-c / options.sigma_ml));
+  }
+  // The masks, over the character's box (all candidates and all labelled
+  // pixels are inside it, so the distances there are exact).
+  const int bw = std::max(0, cx1 - cx0 + 1), bh = std::max(0, cy1 - cy0 + 1);
+  cv::Mat not_l(bh, bw, CV_8U), dist;
+  for (int l = 0; l < L; ++l) {
+    Mask m(W, H, 1, 0);
+    bool any = false;
+    for (int y = cy0; y <= cy1; ++y) {
+      std::uint8_t* row = not_l.ptr<std::uint8_t>(y - cy0);
+      for (int x = cx0; x <= cx1; ++x) {
+        const bool mine = seg.labels(x, y) == l;
+        row[x - cx0] = mine ? 0 : 255;
+        if (mine) m(x, y) = 255;
+        any = any || mine;
+      }
+    }
+    if (any) {
+      cv::distanceTransform(not_l, dist, cv::DIST_L2, cv::DIST_MASK_PRECISE);
+      const double doubt = options.uncertain_factor * out.layer_confidence[static_cast<std::size_t>(l)];
+      const double reach = out.reach[static_cast<std::size_t>(l)];
+      for (int y = cy0; y <= cy1; ++y) {
+        const float* d = dist.ptr<float>(y - cy0);
+        for (int x = cx0; x <= cx1; ++x) {
+          const std::size_t i = static_cast<std::size_t>(y) * W + x;
+          if (mask.data[i] < 128 || m.data[i]) continue;
+          if (own[i] < doubt && d[x - cx0] < reach) m.data[i] = 255;
+        }
+      }
+    }
+    out.masks.push_back(std::move(m));
+  }
+  return out;
+}
+
+/// Precision and recall of a mask against a true region.
+struct MaskScore {
+  long mask_pixels = 0;   ///< |A|
+  long true_pixels = 0;   ///< |T|
+  long hits = 0;          ///< |A ∩ T|
+  double precision() const { return mask_pixels ? double(hits) / mask_pixels : 1.0; }
+  double recall() const { return true_pixels ? double(hits) / true_pixels : 1.0; }
+};
+
+/// Soft masks against the true layer regions (e.g. TruthFrame::labels == l),
+/// and what they add to the hard labels.
+struct SoftMaskReport {
+  std::vector<MaskScore> soft;  ///< per layer: A_l against T_l
+  std::vector<MaskScore> hard;  ///< per layer: {L = l} against T_l
+  long character_pixels = 0;    ///< pixels with a true label
+  long mislabelled = 0;         ///< character pixels whose hard label is wrong
+  long recovered = 0;           ///< of those, how many the soft mask of their true layer holds
+  long added = 0;               ///< Σ_l |A_l \ {L = l}|: what the soft masks add to the hard labels
+  double recovered_fraction() const { return mislabelled ? double(recovered) / mislabelled : 1.0; }
+  double added_per_mislabelled() const { return mislabelled ? double(added) / mislabelled : (added ? 1e300 : 0.0); }
+};
+
+/// @param truth  W×H true labels (−1 background)
+/// @param hard   W×H hard labels the masks were made from
+inline SoftMaskReport score_soft_masks(const SoftMasks& masks, const LabelImage& hard, const LabelImage& truth) {
+  const int L = static_cast<int>(masks.masks.size());
+  if (hard.width != truth.width || hard.height != truth.height)
+    throw std::invalid_argument("score_soft_masks: sizes differ");
+  for (const Mask& m : masks.masks)
+    if (m.width != truth.width || m.height != truth.height) throw std::invalid_argument("score_soft_masks: sizes differ");
+  SoftMaskReport r;
+  r.soft.resize(static_cast<std::size_t>(L));
+  r.hard.resize(static_cast<std::size_t>(L));
+  for (std::size_t i = 0; i < truth.data.size(); ++i) {
+    const int t = truth.data[i], h = hard.data[i];
+    if (t >= 0) ++r.character_pixels;
+    if (t >= 0 && t != h) {
+      ++r.mislabelled;
+      if (t < L && masks.masks[static_cast<std::size_t>(t)].data[i]) ++r.recovered;
+    }
+    for (int l = 0; l < L; ++l) {
+      const bool in_soft = masks.masks[static_cast<std::size_t>(l)].data[i] != 0, in_hard = h == l, in_true = t == l;
+      MaskScore& s = r.soft[static_cast<std::size_t>(l)];
+      MaskScore& k = r.hard[static_cast<std::size_t>(l)];
+      s.mask_pixels += in_soft;
+      s.true_pixels += in_true;
+      s.hits += in_soft && in_true;
+      k.mask_pixels += in_hard;
+      k.true_pixels += in_true;
+      k.hits += in_hard && in_true;
+      r.added += in_soft && !in_hard;
+    }
+  }
+  return r;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/segment/soft_masks.hpp ----
+
+// fit: registration of a puppet to a frame (SPEC §2)
+// ---- begin lpuppet/fit/dense_registration.hpp ----
+/// @file dense_registration.hpp
+/// Dense registration (paper §4.2, SPEC §2.2): minimise
+///   E(Θ) = τ_corrs E_corrs + τ_color E_color + τ_joint E_joint + τ_arap E_arap
+/// layer by layer in tree order, each parent held fixed for its children's
+/// joints, the global scale solved with the root and held for the children,
+/// coarse to fine over blurred copies of the target so that the basin is wide.
+
+
+namespace lpuppet {
+
+/// Turns a layer's skinned shape by φ about the point c (unscaled coordinates):
+/// θ_i += φ, t_i = R(φ)(h_i + t_i − c) + c − h_i.
+inline void turn_layer(const Layer& layer, double phi, const Vec2d& c, double* params) {
+  for (int i = 0; i < layer.handle_count(); ++i) {
+    const Vec2d h = layer.handles[i];
+    const Vec2d t = rotate<double>(phi, h + Vec2d(params[3 * i + 1], params[3 * i + 2]) - c) + c - h;
+    params[3 * i] += phi;
+    params[3 * i + 1] = t.x();
+    params[3 * i + 2] = t.y();
+  }
+}
+
+/// The pivot of a layer's rotation search: its first joint where the layer
+/// puts it now, or (the root, or no joint) the posed centroid of its opaque pixels.
+inline Vec2d layer_pivot(const Layer& layer, const MeshLocator& locator, const double* params) {
+  if (!layer.joints.empty()) return skin_point<double>(layer, params, locator.locate(layer.joints[0].at));
+  Vec2d sum = Vec2d::Zero();
+  double n = 0;
+  for (int y = 0; y < layer.alpha.height; y += 2)
+    for (int x = 0; x < layer.alpha.width; x += 2)
+      if (opaque(layer.alpha, x, y)) sum += Vec2d(x, y), n += 1;
+  const Vec2d c = n > 0 ? Vec2d(sum / n) : Vec2d::Zero();
+  return skin_point<double>(layer, params, locator.locate(c));
+}
+
+struct DenseRegistrationOptions {
+  double tau_color = 3.0;   ///< τ_color (SPEC §2.2: 3·it in iteration it)
+  double tau_corrs = 1.0;   ///< τ_corrs
+  double tau_joint = 1.0;   ///< τ_joint
+  double tau_arap = 1.0;    ///< τ_arap
+  /// Coarse-to-fine: the levels of the ColorTarget used, coarsest first
+  /// (all its levels by default, down to 0, the frame itself).
+  int coarsest_level = -1;
+  /// Solve the global scale (SPEC §1). Colour alone cannot tell the root's
+  /// scale (a shrunken root hides its occluded and boundary pixels), so [choice]:
+  /// the scale starts from the ratio of the character's areas in the target and
+  /// in the current render, is held while the layers are solved one by one,
+  /// and is solved in the final joint refinement of all layers.
+  bool solve_scale = true;
+  /// Before the coarsest level, try turning the layer about its joint (the
+  /// root: about its centroid) by ±k·rotation_step up to ±rotation_range and
+  /// start from the best [choice: two limbs of one colour make the colour
+  /// energy bimodal, and its coarse levels alone do not always pick the right mode].
+  /// A prior on how far a layer turns between its start and the target: 40°
+  /// (the root 20°); farther motion is for the sparse correspondences (§2.1).
+  double rotation_range = 0.69813170079773179;
+  double root_rotation_range = 0.3490658503988659;
+  double rotation_step = 0.17453292519943295;  ///< 10°
+  /// After the layer-by-layer pass, refine all layers and the scale together
+  /// on the finest level (the same energy, every block free).
+  bool joint_refinement = true;
+  SolverOptions solver = [] {
+    SolverOptions o;
+    o.max_iterations = 30;
+    o.function_tolerance = 1e-7;
+    o.parameter_tolerance = 1e-7;
+    return o;
+  }();
+};
+
+struct DenseRegistrationReport {
+  std::vector<SolverSummary> layers;  ///< the last level's summary of each layer, by layer index
+  SolverSummary joint;                ///< the joint refinement of all layers
+  int solves = 0;
+  double seconds = 0;
+};
+
+/// Registers the puppet to a target frame, starting from `start`.
+/// @param target         the frame and the character mask, with blurred levels
+/// @param layer_targets  optional, per layer: a target with that layer's soft mask
+///                       (SPEC §2.4; null entries or an empty vector: `target`)
+/// @param corrs          sparse correspondences (may be empty)
+/// @return the registered pose
+inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorTarget& target,
+                           const std::vector<Correspondence>& corrs, const DenseRegistrationOptions& options = {},
+                           const std::vector<const ColorTarget*>& layer_targets = {},
+                           DenseRegistrationReport* report = nullptr) {
+  Pose pose = start;
+  double scale = pose.scale;
+  const Rendering current = render(puppet, start);
+  if (options.solve_scale) {
+    double target_area = 0, render_area = 0;
+    for (float m : target.mask[0].data) target_area += m;
+    for (std::uint8_t a : current.alpha.data) render_area += a / 255.0;
+    if (target_area > 0 && render_area > 0) scale = std::clamp(scale * std::sqrt(target_area / render_area), 0.25, 4.0);
+  }
+  std::vector<MeshLocator> locators;
+  locators.reserve(puppet.layers.size());
+  for (const Layer& l : puppet.layers) locators.emplace_back(l.mesh);
+  if (report) report->layers.assign(puppet.layers.size(), SolverSummary{});
+  const auto t0 = std::chrono::steady_clock::now();
+  for (int l : puppet.tree_order()) {
+    const Layer& layer = puppet.layers[l];
+    const ColorTarget& t =
+        (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
+    const LayerColorPoints cp =
+        color_points(puppet, l, locators[l], visible_reference_pixels(puppet, pose, l, current, locators[l]));
+    const int coarsest = options.coarsest_level < 0 ? t.levels() - 1 : std::min(options.coarsest_level, t.levels() - 1);
+    for (int level = coarsest; level >= 0; --level) {
+      const double range = layer.parent < 0 ? options.root_rotation_range : options.rotation_range;
+      if (level == coarsest && range > 0 && options.rotation_step > 0 && !cp.points.empty()) {
+        // Rotation search on the colour term of the coarsest level.
+        const Vec2d c = layer_pivot(layer, locators[l], pose.layers[l].data());
+        const Eigen::VectorXd keep = pose.layers[l];
+        Eigen::VectorXd best = keep;
+        double best_cost = std::numeric_limits<double>::infinity();
+        const int steps = static_cast<int>(std::floor(range / options.rotation_step + 1e-9));
+        for (int k = 0; k <= 2 * steps; ++k) {
+          const double phi = (k % 2 ? 1 : -1) * ((k + 1) / 2) * options.rotation_step;  // 0, −Δ, +Δ, −2Δ, ...
+          pose.layers[l] = keep;
+          turn_layer(layer, phi, c, pose.layers[l].data());
+          const double cost = color_cost(puppet, cp, pose.layers[l].data(), scale, t, options.tau_color, level);
+          if (cost < best_cost) best_cost = cost, best = pose.layers[l];
+        }
+        pose.layers[l] = best;
+      }
+      Problem problem;
+      double* params = pose.layers[l].data();
+      problem.add_parameter_block(params, layer.parameter_count());
+      problem.add_parameter_block(&scale, 1);
+      add_color_residuals(problem, puppet, cp, params, &scale, t, options.tau_color, level);
+      add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs);
+      add_arap_residuals(problem, layer, params, options.tau_arap);
+      if (layer.parent >= 0 && !layer.joints.empty()) {
+        double* parent_params = pose.layers[layer.parent].data();
+        add_joint_residuals(problem, puppet, l, parent_params, params, options.tau_joint);
+        problem.set_parameter_block_constant(parent_params);
+      }
+      problem.set_parameter_block_constant(&scale);
+      if (problem.residual_blocks().empty()) break;
+      SolverOptions so = options.solver;
+      if (layer.handle_count() > 1) {
+        // Reject a step that inverts a face (SPEC §2.2).
+        so.step_check = [&layer, params] {
+          Eigen::Matrix<double, Eigen::Dynamic, 2> V;
+          skin_vertices<double>(layer, params, V);
+          return no_inverted_face(layer, V);
+        };
+      }
+      const SolverSummary s = solve(so, problem);
+      if (report) {
+        report->layers[l] = s;
+        ++report->solves;
+      }
+    }
+  }
+  if (options.joint_refinement) {
+    Problem problem;
+    std::vector<std::vector<Vec2d>> pixels(puppet.layers.size());
+    for (int l = 0; l < puppet.layer_count(); ++l) {
+      const Layer& layer = puppet.layers[l];
+      const ColorTarget& t =
+          (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
+      double* params = pose.layers[l].data();
+      problem.add_parameter_block(params, layer.parameter_count());
+      add_color_residuals(problem, puppet, l, locators[l], params, &scale,
+                          visible_reference_pixels(puppet, pose, l, current, locators[l]), t, options.tau_color, 0);
+      add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs);
+      add_arap_residuals(problem, layer, params, options.tau_arap);
+      if (layer.parent >= 0 && !layer.joints.empty())
+        add_joint_residuals(problem, puppet, l, pose.layers[layer.parent].data(), params, options.tau_joint);
+    }
+    problem.add_parameter_block(&scale, 1);
+    if (!options.solve_scale) problem.set_parameter_block_constant(&scale);
+    SolverOptions so = options.solver;
+    so.step_check = [&] {
+      for (int l = 0; l < puppet.layer_count(); ++l) {
+        if (puppet.layers[l].handle_count() <= 1) continue;
+        Eigen::Matrix<double, Eigen::Dynamic, 2> V;
+        skin_vertices<double>(puppet.layers[l], pose.layers[l].data(), V);
+        if (!no_inverted_face(puppet.layers[l], V)) return false;
+      }
+      return true;
+    };
+    const SolverSummary s = solve(so, problem);
+    if (report) {
+      report->joint = s;
+      ++report->solves;
+    }
+  }
+  pose.scale = scale;
+  if (report) report->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return pose;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/fit/dense_registration.hpp ----
+
 // io: puppet folders, images, poses (SPEC §6, §7)
 // ---- begin lpuppet/io/image_io.hpp ----
 /// @file image_io.hpp
@@ -4072,7 +8379,6 @@ inline void add_joint_residuals(Problem& problem, const Puppet& puppet, int chil
 /// SPEC §7). Every failure throws lpuppet::Error(path, problem).
 #include <cstdlib>
 #include <cstring>
-#include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 
 // ---- begin lpuppet/io/file_util.hpp ----
@@ -5520,7 +9826,6 @@ inline Puppet load_puppet(const std::string& dir, const BuildOptions& options = 
 ///
 /// Everything is drawn at the reference frame size (default 300×400) with
 /// the character centred, about 64–72 % of the frame height.
-#include <random>
 
 // ---- begin lpuppet/synth/draw.hpp ----
 /// @file draw.hpp
