@@ -3,26 +3,11 @@
 #include <lpuppet/model/mesh.hpp>
 #include <random>
 
+#include "../support/hand_puppet.hpp"
+
 using namespace lpuppet;
 
-namespace {
-// A regular grid of n×m cells over [x0, x0 + n·h] × [y0, y0 + m·h], two CCW faces a cell.
-Mesh grid_mesh(int n, int m, double h, double x0 = 0, double y0 = 0) {
-  Mesh mesh;
-  mesh.V.resize((n + 1) * (m + 1), 2);
-  for (int j = 0; j <= m; ++j)
-    for (int i = 0; i <= n; ++i) mesh.V.row(j * (n + 1) + i) << x0 + i * h, y0 + j * h;
-  mesh.F.resize(2 * n * m, 3);
-  int f = 0;
-  for (int j = 0; j < m; ++j)
-    for (int i = 0; i < n; ++i) {
-      const int a = j * (n + 1) + i, b = a + 1, c = a + n + 1, d = c + 1;
-      mesh.F.row(f++) << a, b, d;
-      mesh.F.row(f++) << a, d, c;
-    }
-  return mesh;
-}
-}  // namespace
+using test::grid_mesh;
 
 TEST_CASE("grid helper faces are counter-clockwise by orient2d") {
   const Mesh m = grid_mesh(3, 2, 5);
