@@ -17,7 +17,7 @@ namespace {
 // A small s-t graph kept as plain lists, to build both our graph and the
 // brute-force cut.
 template <class Cap>
-struct Problem {
+struct FlowProblem {
   int n = 0;
   std::vector<Cap> source, sink;  // per node, summed over all add_tedge calls
   struct E {
@@ -79,8 +79,8 @@ Cap random_cap(std::mt19937& rng, int hi) {
 // Random graph on n nodes: edges with probability `density` (some doubled,
 // some zero), one to three tedges per node, some negative.
 template <class Cap>
-Problem<Cap> random_problem(std::mt19937& rng, int n, double density) {
-  Problem<Cap> p;
+FlowProblem<Cap> random_problem(std::mt19937& rng, int n, double density) {
+  FlowProblem<Cap> p;
   p.n = n;
   p.source.assign(static_cast<std::size_t>(n), 0);
   p.sink.assign(static_cast<std::size_t>(n), 0);
@@ -117,7 +117,7 @@ void check_against_brute_force(int trials, std::uint32_t seed) {
   for (int t = 0; t < trials; ++t) {
     const int n = 1 + t % 12;
     const double density = (t % 3 == 0) ? 0.15 : (t % 3 == 1 ? 0.35 : 0.7);
-    const Problem<Cap> p = random_problem<Cap>(rng, n, density);
+    const FlowProblem<Cap> p = random_problem<Cap>(rng, n, density);
     MaxFlow<Cap> g;
     if (t % 4 == 3) g.set_capacity_scaling(2 + t % 5, 1 + t % 3);  // Juan & Boykov's phases first
     p.build(g);
@@ -144,8 +144,8 @@ void check_against_brute_force(int trials, std::uint32_t seed) {
 
 // A random W x H grid; 4- or 8-connected; capacities as in segmentation.
 template <class Cap>
-Problem<Cap> random_grid(std::mt19937& rng, int W, int H, bool eight) {
-  Problem<Cap> p;
+FlowProblem<Cap> random_grid(std::mt19937& rng, int W, int H, bool eight) {
+  FlowProblem<Cap> p;
   p.n = W * H;
   p.source.assign(static_cast<std::size_t>(p.n), 0);
   p.sink.assign(static_cast<std::size_t>(p.n), 0);
@@ -175,7 +175,7 @@ Problem<Cap> random_grid(std::mt19937& rng, int W, int H, bool eight) {
 }
 
 template <class Cap>
-Cap gcgraph_flow(const Problem<Cap>& p) {
+Cap gcgraph_flow(const FlowProblem<Cap>& p) {
   cv::detail::GCGraph<Cap> g(static_cast<unsigned>(p.n), static_cast<unsigned>(2 * p.edges.size()));
   for (int i = 0; i < p.n; ++i) g.addVtx();
   for (const auto& t : p.tedges) g.addTermWeights(t.i, t.s, t.t);
@@ -197,7 +197,7 @@ TEST_CASE("max-flow equals the brute-force min cut on small random graphs (float
   check_against_brute_force<long long>(100, 99u);
   std::mt19937 rng(5);
   for (int t = 0; t < 100; ++t) {
-    const Problem<float> p = random_problem<float>(rng, 1 + t % 10, 0.4);
+    const FlowProblem<float> p = random_problem<float>(rng, 1 + t % 10, 0.4);
     MaxFlow<float> g;
     p.build(g);
     const float flow = g.maxflow();
@@ -213,7 +213,7 @@ TEST_CASE("max-flow agrees with OpenCV's GCGraph on random 50x50 grids") {
       CAPTURE(eight);
       CAPTURE(seed);
       std::mt19937 rng(seed);
-      const Problem<double> pd = random_grid<double>(rng, 50, 50, eight != 0);
+      const FlowProblem<double> pd = random_grid<double>(rng, 50, 50, eight != 0);
       MaxFlow<double> gd;
       pd.build(gd);
       const double fd = gd.maxflow();
@@ -227,7 +227,7 @@ TEST_CASE("max-flow agrees with OpenCV's GCGraph on random 50x50 grids") {
       CHECK(pd.cut(segmentation(gs, pd.n)) == doctest::Approx(fd).epsilon(1e-9));
 
       std::mt19937 rng2(seed + 100);
-      const Problem<int> pi = random_grid<int>(rng2, 50, 50, eight != 0);
+      const FlowProblem<int> pi = random_grid<int>(rng2, 50, 50, eight != 0);
       MaxFlow<int> gi;
       pi.build(gi);
       const int fi = gi.maxflow();
@@ -306,7 +306,7 @@ TEST_CASE("degenerate graphs") {
   SUBCASE("self-consistency when called twice") {
     std::mt19937 rng(3);
     for (int t = 0; t < 50; ++t) {
-      const Problem<int> p = random_problem<int>(rng, 10, 0.4);
+      const FlowProblem<int> p = random_problem<int>(rng, 10, 0.4);
       MaxFlow<int> g;
       p.build(g);
       const int f1 = g.maxflow();
@@ -332,7 +332,7 @@ TEST_CASE("tree reuse after terminal changes equals a fresh solve") {
   std::uniform_real_distribution<double> u(0, 1);
   for (int t = 0; t < 300; ++t) {
     const int n = 2 + t % 11;
-    Problem<int> p = random_problem<int>(rng, n, 0.4);
+    FlowProblem<int> p = random_problem<int>(rng, n, 0.4);
     MaxFlow<int> g;
     p.build(g);
     g.maxflow();
@@ -360,7 +360,7 @@ TEST_CASE("tree reuse after terminal changes equals a fresh solve") {
 TEST_CASE("tree reuse on a grid (double) against GCGraph") {
   std::mt19937 rng(8);
   std::uniform_real_distribution<double> u(0, 1);
-  Problem<double> p = random_grid<double>(rng, 40, 40, true);
+  FlowProblem<double> p = random_grid<double>(rng, 40, 40, true);
   MaxFlow<double> g;
   p.build(g);
   g.maxflow();
@@ -381,7 +381,7 @@ TEST_CASE("one object reused for many graphs (clear) gives the results of fresh 
   std::mt19937 rng(11);
   MaxFlow<double> g;
   for (int t = 0; t < 200; ++t) {
-    const Problem<double> p = random_problem<double>(rng, 1 + t % 12, 0.5);
+    const FlowProblem<double> p = random_problem<double>(rng, 1 + t % 12, 0.5);
     if (t % 2) g.clear(); else g.reset();
     p.build(g);
     const double flow = g.maxflow();
