@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "../model/puppet.hpp"
+#include "../solve/loss.hpp"
 #include "../solve/problem.hpp"
 #include "chained_cost.hpp"
 
@@ -51,28 +52,33 @@ inline double correspondence_energy(const Puppet& puppet, const Pose& pose, cons
   return sum / static_cast<double>(corrs.size());
 }
 
-/// Adds τ_corrs E_corrs for the correspondences of one layer.
+/// Adds the share of τ_corrs E_corrs (the mean over all `corrs`, SPEC §2.2) that the correspondences of one layer carry.
 /// @param scale  the global scale's parameter block (1 value), or null to keep s = 1
 inline void add_correspondence_residuals(Problem& problem, const Puppet& puppet, int layer, const MeshLocator& locator,
                                          double* params, double* scale, const std::vector<Correspondence>& corrs,
-                                         double tau = 1.0) {
+                                         double tau = 1.0, double loss_scale_px = 0) {
   std::vector<const Correspondence*> mine;
   for (const Correspondence& c : corrs)
     if (c.layer == layer && c.weight > 0) mine.push_back(&c);
   if (mine.empty()) return;
   const Layer& l = puppet.layers[layer];
   const std::vector<LayerBlock> blocks = {LayerBlock{&l.handles}};
+  // The residual is √(2τω/n)(P − corr): a Cauchy scale of s px on it is s·√(2τω/n).
+  auto loss_for = [&](double sqrt_weight) -> std::shared_ptr<const LossFunction> {
+    if (loss_scale_px <= 0) return nullptr;
+    return std::make_shared<CauchyLoss>(loss_scale_px * sqrt_weight);
+  };
   for (const Correspondence* c : mine) {
     CorrespondenceElement e;
     e.target = c->target;
-    e.sqrt_weight = std::sqrt(2.0 * tau * c->weight / static_cast<double>(mine.size()));
+    e.sqrt_weight = std::sqrt(2.0 * tau * c->weight / static_cast<double>(corrs.size()));
     std::array<SkinnedPoint, 1> pts = {make_skinned_point(l, locator, c->reference)};
     auto cost = std::make_shared<ChainedCost<CorrespondenceElement, 1, 2>>(e, pts, blocks, scale != nullptr,
                                                                              puppet.centroid);
     if (scale)
-      problem.add_residual_block(cost, nullptr, params, scale);
+      problem.add_residual_block(cost, loss_for(e.sqrt_weight), params, scale);
     else
-      problem.add_residual_block(cost, nullptr, params);
+      problem.add_residual_block(cost, loss_for(e.sqrt_weight), params);
   }
 }
 

@@ -50,11 +50,69 @@ inline Vec2d layer_pivot(const Layer& layer, const MeshLocator& locator, const d
   return skin_point<double>(layer, params, locator.locate(c));
 }
 
+/// The local rotation of a skinned layer at a reference point: the rotation
+/// part of the deformation gradient of the face holding it (θ for one handle).
+inline double layer_rotation_at(const Layer& layer, const double* params, const MeshPoint& mp) {
+  if (layer.handle_count() == 1 || mp.face < 0) return params[0];
+  Vec2d rest[3], posed[3];
+  for (int k = 0; k < 3; ++k) {
+    const int v = layer.mesh.F(mp.face, k);
+    rest[k] = layer.mesh.vertex(v);
+    posed[k] = blend<double>(params, layer.handles, layer.weights.row(v).transpose(), rest[k]);
+  }
+  Eigen::Matrix2d A, B;
+  A << rest[1] - rest[0], rest[2] - rest[0];
+  B << posed[1] - posed[0], posed[2] - posed[0];
+  if (std::abs(A.determinant()) < 1e-12) return params[0];
+  const Eigen::Matrix2d F = B * A.inverse();
+  return std::atan2(F(1, 0) - F(0, 1), F(0, 0) + F(1, 1));
+}
+
+/// [choice] Carries a child layer along with its parent's motion: turns it by
+/// the change of the parent's local rotation at their joint and moves it so
+/// that its joint lands where the parent now puts the joint. Without it a
+/// limb whose parent turned by 90° starts far from its joint.
+inline void carry_child(const Layer& parent, const MeshLocator& parent_locator, const double* parent_before,
+                        const double* parent_after, const Layer& child, const MeshLocator& child_locator,
+                        double* child_params) {
+  if (child.joints.empty()) return;
+  const Vec2d j = child.joints[0].at;
+  const MeshPoint pm = parent_locator.locate(j);
+  const double phi = layer_rotation_at(parent, parent_after, pm) - layer_rotation_at(parent, parent_before, pm);
+  const Vec2d target = skin_point<double>(parent, parent_after, pm);
+  const MeshPoint cm = child_locator.locate(j);
+  const Vec2d now = skin_point<double>(child, child_params, cm);
+  turn_layer(child, phi, now, child_params);
+  for (int i = 0; i < child.handle_count(); ++i) {
+    child_params[3 * i + 1] += target.x() - now.x();
+    child_params[3 * i + 2] += target.y() - now.y();
+  }
+}
+
+/// τ_corrs E_corrs of one layer under a Cauchy loss of scale delta px (the rotation search's score).
+inline double correspondence_cost(const Puppet& puppet, int l, const MeshLocator& locator, const double* params,
+                                  double scale, const std::vector<Correspondence>& corrs, double tau, double delta) {
+  double sum = 0;
+  int n = 0;
+  const double d2 = delta * delta;
+  for (const Correspondence& c : corrs) {
+    if (c.layer != l || c.weight <= 0) continue;
+    const Vec2d p = apply_scale<double>(scale, puppet.centroid,
+                                        skin_point<double>(puppet.layers[l], params, locator.locate(c.reference)));
+    sum += c.weight * d2 * std::log1p((p - c.target).squaredNorm() / d2);
+    ++n;
+  }
+  return n > 0 ? tau * sum / static_cast<double>(corrs.size()) : 0.0;  // the mean over all correspondences
+}
+
 struct DenseRegistrationOptions {
   double tau_color = 3.0;   ///< τ_color (SPEC §2.2: 3·it in iteration it)
   double tau_corrs = 1.0;   ///< τ_corrs
   double tau_joint = 1.0;   ///< τ_joint
   double tau_arap = 1.0;    ///< τ_arap
+  /// [choice] Cauchy loss on each correspondence with this scale in px (0: the
+  /// plain squares of SPEC §2.2); a wrong match then pulls with bounded force.
+  double correspondence_loss_px = 0;
   /// Coarse-to-fine: the levels of the ColorTarget used, coarsest first
   /// (all its levels by default, down to 0, the frame itself).
   int coarsest_level = -1;
@@ -68,11 +126,15 @@ struct DenseRegistrationOptions {
   /// root: about its centroid) by ±k·rotation_step up to ±rotation_range and
   /// start from the best [choice: two limbs of one colour make the colour
   /// energy bimodal, and its coarse levels alone do not always pick the right mode].
-  /// A prior on how far a layer turns between its start and the target: 40°
-  /// (the root 20°); farther motion is for the sparse correspondences (§2.1).
-  double rotation_range = 0.69813170079773179;
-  double root_rotation_range = 0.3490658503988659;
+  /// The search scores the colour term plus the layer's correspondences under
+  /// a Cauchy loss (scale search_loss_px). Ranges: the whole circle for a
+  /// child layer (limbs turn up to ±90° from any start), ±30° for the root.
+  double rotation_range = 3.1415926535897931;
+  double root_rotation_range = 0.52359877559829882;
   double rotation_step = 0.17453292519943295;  ///< 10°
+  double search_loss_px = 5.0;
+  /// Carry each child along with its parent once the parent is solved (carry_child).
+  bool carry_children = true;
   /// After the layer-by-layer pass, refine all layers and the scale together
   /// on the finest level (the same energy, every block free).
   bool joint_refinement = true;
@@ -104,7 +166,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
                            DenseRegistrationReport* report = nullptr) {
   Pose pose = start;
   double scale = pose.scale;
-  const Rendering current = render(puppet, start);
+  const Rendering current = render(puppet, start, RenderOptions{target.width(), target.height()});
   if (options.solve_scale) {
     double target_area = 0, render_area = 0;
     for (float m : target.mask[0].data) target_area += m;
@@ -116,39 +178,69 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
   for (const Layer& l : puppet.layers) locators.emplace_back(l.mesh);
   if (report) report->layers.assign(puppet.layers.size(), SolverSummary{});
   const auto t0 = std::chrono::steady_clock::now();
+  // The colour points of every layer (visible at the start) and each layer's descendants.
+  std::vector<LayerColorPoints> points(puppet.layers.size());
+  std::vector<std::vector<int>> subtree(puppet.layers.size());
+  for (int l = 0; l < puppet.layer_count(); ++l) {
+    points[l] = color_points(puppet, l, locators[l], visible_reference_pixels(puppet, pose, l, current, locators[l]));
+    for (int a = puppet.layers[l].parent, guard = 0; a >= 0 && guard < puppet.layer_count(); a = puppet.layers[a].parent, ++guard)
+      subtree[a].push_back(l);
+  }
+  auto target_of = [&](int l) -> const ColorTarget& {
+    return (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
+  };
   for (int l : puppet.tree_order()) {
     const Layer& layer = puppet.layers[l];
-    const ColorTarget& t =
-        (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
-    const LayerColorPoints cp =
-        color_points(puppet, l, locators[l], visible_reference_pixels(puppet, pose, l, current, locators[l]));
+    const ColorTarget& t = target_of(l);
+    const LayerColorPoints& cp = points[l];
+    const Eigen::VectorXd before = pose.layers[l];
     const int coarsest = options.coarsest_level < 0 ? t.levels() - 1 : std::min(options.coarsest_level, t.levels() - 1);
     for (int level = coarsest; level >= 0; --level) {
       const double range = layer.parent < 0 ? options.root_rotation_range : options.rotation_range;
       if (level == coarsest && range > 0 && options.rotation_step > 0 && !cp.points.empty()) {
-        // Rotation search on the colour term of the coarsest level.
+        // Rotation search on the coarsest level: the layer turns about its
+        // joint with its descendants attached; scored by the colour term and
+        // the correspondences of the layer and its descendants.
         const Vec2d c = layer_pivot(layer, locators[l], pose.layers[l].data());
-        const Eigen::VectorXd keep = pose.layers[l];
-        Eigen::VectorXd best = keep;
+        std::vector<int> moved = {l};
+        moved.insert(moved.end(), subtree[l].begin(), subtree[l].end());
+        std::vector<Eigen::VectorXd> keep, best;
+        for (int m : moved) keep.push_back(pose.layers[m]);
+        best = keep;
         double best_cost = std::numeric_limits<double>::infinity();
         const int steps = static_cast<int>(std::floor(range / options.rotation_step + 1e-9));
         for (int k = 0; k <= 2 * steps; ++k) {
           const double phi = (k % 2 ? 1 : -1) * ((k + 1) / 2) * options.rotation_step;  // 0, −Δ, +Δ, −2Δ, ...
-          pose.layers[l] = keep;
-          turn_layer(layer, phi, c, pose.layers[l].data());
-          const double cost = color_cost(puppet, cp, pose.layers[l].data(), scale, t, options.tau_color, level);
-          if (cost < best_cost) best_cost = cost, best = pose.layers[l];
+          double cost = 0;
+          for (std::size_t i = 0; i < moved.size(); ++i) {
+            const int m = moved[i];
+            pose.layers[m] = keep[i];
+            turn_layer(puppet.layers[m], phi, c, pose.layers[m].data());
+            const ColorTarget& tm = target_of(m);
+            if (options.tau_color > 0)
+              cost += color_cost(puppet, points[m], pose.layers[m].data(), scale, tm, options.tau_color,
+                                 std::min(level, tm.levels() - 1));
+            if (options.tau_corrs > 0)
+              cost += correspondence_cost(puppet, m, locators[m], pose.layers[m].data(), scale, corrs, options.tau_corrs,
+                                          options.search_loss_px);
+          }
+          if (cost < best_cost) {
+            best_cost = cost;
+            for (std::size_t i = 0; i < moved.size(); ++i) best[i] = pose.layers[moved[i]];
+          }
         }
-        pose.layers[l] = best;
+        for (std::size_t i = 0; i < moved.size(); ++i) pose.layers[moved[i]] = best[i];
       }
       Problem problem;
       double* params = pose.layers[l].data();
       problem.add_parameter_block(params, layer.parameter_count());
       problem.add_parameter_block(&scale, 1);
-      add_color_residuals(problem, puppet, cp, params, &scale, t, options.tau_color, level);
-      add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs);
-      add_arap_residuals(problem, layer, params, options.tau_arap);
-      if (layer.parent >= 0 && !layer.joints.empty()) {
+      if (options.tau_color > 0) add_color_residuals(problem, puppet, cp, params, &scale, t, options.tau_color, level);
+      if (options.tau_corrs > 0)
+        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs,
+                                     options.correspondence_loss_px);
+      if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
+      if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0) {
         double* parent_params = pose.layers[layer.parent].data();
         add_joint_residuals(problem, puppet, l, parent_params, params, options.tau_joint);
         problem.set_parameter_block_constant(parent_params);
@@ -170,6 +262,11 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         ++report->solves;
       }
     }
+    if (options.carry_children)
+      for (int c = 0; c < puppet.layer_count(); ++c)
+        if (puppet.layers[c].parent == l)
+          carry_child(layer, locators[l], before.data(), pose.layers[l].data(), puppet.layers[c], locators[c],
+                      pose.layers[c].data());
   }
   if (options.joint_refinement) {
     Problem problem;
@@ -180,11 +277,14 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
           (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
       double* params = pose.layers[l].data();
       problem.add_parameter_block(params, layer.parameter_count());
-      add_color_residuals(problem, puppet, l, locators[l], params, &scale,
-                          visible_reference_pixels(puppet, pose, l, current, locators[l]), t, options.tau_color, 0);
-      add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs);
-      add_arap_residuals(problem, layer, params, options.tau_arap);
-      if (layer.parent >= 0 && !layer.joints.empty())
+      if (options.tau_color > 0)
+        add_color_residuals(problem, puppet, l, locators[l], params, &scale,
+                            visible_reference_pixels(puppet, pose, l, current, locators[l]), t, options.tau_color, 0);
+      if (options.tau_corrs > 0)
+        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs,
+                                     options.correspondence_loss_px);
+      if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
+      if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0)
         add_joint_residuals(problem, puppet, l, pose.layers[layer.parent].data(), params, options.tau_joint);
     }
     problem.add_parameter_block(&scale, 1);

@@ -84,6 +84,10 @@ struct MatchOptions {
   std::uint64_t seed = 0;         ///< seed of the random draws
   int blocks = 16;                ///< fixed blocks of rounds, each with its own generator
   int threads = 1;                ///< threads the blocks run on (does not change the result)
+  /// [choice] With a layer restriction, each layer votes alone: its own
+  /// quadruplets, the aligned fraction over its own keypoints, confidences
+  /// relative to its own best. false: one vote over all keypoints.
+  bool vote_per_layer = true;
   NearestOptions nearest;         ///< descriptor-space search
 
   /// SPEC §2.1 word for word (eq. 4 and step 5 as written).
@@ -407,9 +411,51 @@ inline MatchResult match_keypoints(const std::vector<Keypoint>& ref, const Eigen
   std::vector<Vec2d> rp(static_cast<std::size_t>(R)), tp(static_cast<std::size_t>(T));
   for (Eigen::Index i = 0; i < R; ++i) rp[static_cast<std::size_t>(i)] = ref[static_cast<std::size_t>(i)].pos;
   for (Eigen::Index i = 0; i < T; ++i) tp[static_cast<std::size_t>(i)] = tgt[static_cast<std::size_t>(i)].pos;
-  m.omega = vote(rp, tp, m.compatible, m.feature_distance, m.mutual, D, static_cast<int>(ref_desc.cols()), o, &m.rounds_cast);
-  detail::match::finish_result(m);
+  if (!layers || !o.vote_per_layer) {
+    m.omega = vote(rp, tp, m.compatible, m.feature_distance, m.mutual, D, static_cast<int>(ref_desc.cols()), o,
+                   &m.rounds_cast);
+    detail::match::finish_result(m);
+    return m;
+  }
+  // Per layer: the layer's keypoints vote among themselves (the aligned
+  // fraction is over the layer), and confidences are relative to the layer's
+  // best, so that a small limb is not outvoted by the body.
+  m.omega = Eigen::MatrixXd::Zero(R, K);
+  m.corr.assign(static_cast<std::size_t>(R), -1);
+  m.confidence.assign(static_cast<std::size_t>(R), 0.0);
+  for (std::size_t g = 0; g < group_ref.size(); ++g) {
+    const std::vector<int>& gr = group_ref[g];
+    if (gr.empty()) continue;
+    std::vector<int> local(static_cast<std::size_t>(R), -1);
+    std::vector<Vec2d> rpg;
+    Eigen::MatrixXi cg(static_cast<Eigen::Index>(gr.size()), K);
+    Eigen::MatrixXf fg(static_cast<Eigen::Index>(gr.size()), K);
+    for (std::size_t i = 0; i < gr.size(); ++i) {
+      local[static_cast<std::size_t>(gr[i])] = static_cast<int>(i);
+      rpg.push_back(rp[static_cast<std::size_t>(gr[i])]);
+      cg.row(static_cast<Eigen::Index>(i)) = m.compatible.row(gr[i]);
+      fg.row(static_cast<Eigen::Index>(i)) = m.feature_distance.row(gr[i]);
+    }
+    std::vector<std::pair<int, int>> mg;
+    for (const auto& mu : m.mutual)
+      if (local[static_cast<std::size_t>(mu.first)] >= 0) mg.emplace_back(local[static_cast<std::size_t>(mu.first)], mu.second);
+    MatchOptions og = o;
+    og.seed = detail::match::mix_seed(o.seed, 1000 + g);
+    int cast = 0;
+    const Eigen::MatrixXd wg = vote(rpg, tp, cg, fg, mg, D, static_cast<int>(ref_desc.cols()), og, &cast);
+    m.rounds_cast += cast;
+    MatchResult part;
+    part.compatible = cg;
+    part.omega = wg;
+    detail::match::finish_result(part);
+    for (std::size_t i = 0; i < gr.size(); ++i) {
+      m.omega.row(gr[i]) = wg.row(static_cast<Eigen::Index>(i));
+      m.corr[static_cast<std::size_t>(gr[i])] = part.corr[i];
+      m.confidence[static_cast<std::size_t>(gr[i])] = part.confidence[i];
+    }
+  }
   return m;
+
 }
 
 struct ImageMatchOptions {

@@ -1,0 +1,327 @@
+#pragma once
+/// @file capture.hpp
+/// Capturing the pose of one frame (paper §4, SPEC §2): repeat
+///   sparse correspondence (§2.1, per layer from the second iteration on)
+///   → dense registration layer by layer in tree order, τ_color = 3·it (§2.2)
+///   → hard segmentation (§2.3) → soft masks (§2.4)
+/// until no vertex moves more than 0.05 px or 12 iterations. The puppet is
+/// read, never changed: texture completion (§2.5) is a separate, explicit step
+/// (texture_completion.hpp).
+#include <Eigen/Core>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <functional>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include "../energy/arap.hpp"
+#include "../energy/color.hpp"
+#include "../energy/correspondence.hpp"
+#include "../energy/joint.hpp"
+#include "../match/voting.hpp"
+#include "../model/lbs.hpp"
+#include "../model/pose.hpp"
+#include "../model/puppet.hpp"
+#include "../render/rasterize.hpp"
+#include "../segment/layers.hpp"
+#include "../segment/soft_masks.hpp"
+#include "dense_registration.hpp"
+#include "target_frame.hpp"
+
+namespace lpuppet {
+
+/// Every parameter of SPEC §2, with its default.
+struct CaptureOptions {
+  int max_iterations = 12;            ///< SPEC §2: it = 1..12
+  double convergence_px = 0.05;       ///< stop when no vertex moved more than this in an iteration
+  double tau_color_per_iteration = 3; ///< τ_color = 3·it (SPEC §2.2)
+  /// Coarse-to-fine levels of the first iteration (1 + blurred copies, σ = 2^k);
+  /// later iterations start near the answer and use `refine_levels`.
+  int levels = 4;
+  int refine_levels = 1;
+  /// The first iteration searches layer rotations (DenseRegistrationOptions);
+  /// later ones start from the previous iteration's pose and do not.
+  DenseRegistrationOptions dense;
+  ImageMatchOptions matching;
+  LayerSegmentationOptions segmentation;
+  SoftMaskOptions soft_masks;
+  /// Correspondences whose confidence ω(q, corr q)/max ω is below this are dropped [choice].
+  double min_match_confidence = 0.05;
+  /// [choice] robust loss on the correspondence term: Cauchy with this scale
+  /// in px (0: plain squares as SPEC §2.2 writes E_corrs). A wrong match then
+  /// pulls with a bounded force instead of one that grows with its error.
+  double correspondence_loss_px = 0;
+  /// [choice] When the puppet at the start pose overlaps the frame's character
+  /// by less than this IoU, the root is first moved so that the centroids
+  /// agree (the character may be anywhere in a frame of another size).
+  double recentre_below_iou = 0.3;
+
+  // Ablations (the paper's Figure 8) and the one-pass variant.
+  bool use_correspondences = true;
+  bool use_color = true;
+  bool use_arap = true;
+  bool use_joints = true;
+  bool use_soft_masks = true;  ///< false: every layer is registered to the whole character mask
+  int threads = 1;             ///< for the solver and the matching (results do not depend on it)
+};
+
+/// What the progress callback is told after each iteration.
+struct CaptureProgress {
+  int iteration = 0;     ///< 1-based
+  int max_iterations = 0;
+  double energy = 0;     ///< E(Θ) at the end of the iteration
+  double moved_px = 0;   ///< largest vertex motion of the iteration
+  double seconds = 0;    ///< since the start of the capture
+};
+
+/// Called after every iteration; return false to cancel (the result so far is returned, `cancelled` set).
+using CaptureCallback = std::function<bool(const CaptureProgress&)>;
+
+/// The terms of E(Θ) (SPEC §2.2) at the fitted pose, each the mean over its
+/// elements summed over layers, and the weighted total.
+struct EnergyTerms {
+  double corrs = 0, color = 0, joint = 0, arap = 0;
+  double tau_corrs = 1, tau_color = 1, tau_joint = 1, tau_arap = 1;
+  double total() const { return tau_corrs * corrs + tau_color * color + tau_joint * joint + tau_arap * arap; }
+};
+
+struct CaptureResult {
+  Pose pose;                  ///< the fitted pose (handle parameters and the global scale)
+  LabelImage labels;          ///< W by H: the layer of each character pixel (hard segmentation), −1 background
+  std::vector<Mask> soft_masks;  ///< per layer, W by H: A_l of the last iteration
+  /// W by H by 2: per character pixel the reference point on its labelled
+  /// layer (P⁻¹ through the layer's posed mesh, margin included), NaN where
+  /// the layer's mesh does not reach.
+  ImageF correspondence;
+  Rendering rendering;        ///< the puppet at the fitted pose, frame size
+  std::vector<Correspondence> matches;  ///< the sparse correspondences of the last iteration
+  EnergyTerms energy;
+  /// In [0, 1]: the mean colour confidence c_{L(p)}(p) over the character
+  /// times the overlap (IoU) of the fitted puppet with the character. Low
+  /// when the fit is doubtful (for instance a frame of another character).
+  double confidence = 0;
+  double color_agreement = 0, overlap = 0;  ///< its two factors
+  int iterations = 0;
+  bool converged = false;
+  bool cancelled = false;
+  double seconds = 0;
+};
+
+namespace detail {
+namespace capture {
+
+/// Largest distance any posed vertex (global scale applied) moved between two poses.
+inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b) {
+  const std::vector<Eigen::MatrixX2d> va = posed_vertices(puppet, a), vb = posed_vertices(puppet, b);
+  double m = 0;
+  for (std::size_t l = 0; l < va.size(); ++l)
+    if (va[l].rows() > 0) m = std::max(m, (va[l] - vb[l]).rowwise().norm().maxCoeff());
+  return m;
+}
+
+inline double mask_iou(const Mask& a, const Mask& b) {
+  long inter = 0, uni = 0;
+  for (std::size_t i = 0; i < a.data.size() && i < b.data.size(); ++i) {
+    const bool x = a.data[i] >= 128, y = b.data[i] >= 128;
+    inter += x && y;
+    uni += x || y;
+  }
+  return uni > 0 ? double(inter) / double(uni) : 0.0;
+}
+
+inline Vec2d mask_centroid(const Mask& m) {
+  Vec2d s = Vec2d::Zero();
+  double n = 0;
+  for (int y = 0; y < m.height; ++y)
+    for (int x = 0; x < m.width; ++x)
+      if (m(x, y) >= 128) s += Vec2d(x, y), n += 1;
+  return n > 0 ? Vec2d(s / n) : Vec2d::Zero();
+}
+
+/// Sparse matches → correspondences of the energy (layer of the reference keypoint, weight ω).
+inline std::vector<Correspondence> to_correspondences(const ImageMatch& m, const LabelImage& ref_layers,
+                                                      double min_confidence) {
+  std::vector<Correspondence> out;
+  for (std::size_t q = 0; q < m.ref.size(); ++q) {
+    const int p = m.result.corr[q];
+    if (p < 0 || m.result.confidence[q] < min_confidence) continue;
+    const Vec2d r = m.ref[q].pos;
+    const int x = static_cast<int>(std::lround(r.x())), y = static_cast<int>(std::lround(r.y()));
+    if (!ref_layers.contains(x, y) || ref_layers(x, y) < 0) continue;
+    out.push_back({ref_layers(x, y), r, m.tgt[static_cast<std::size_t>(p)].pos, m.result.confidence[q]});
+  }
+  return out;
+}
+
+}  // namespace capture
+}  // namespace detail
+
+/// The energy terms of SPEC §2.2 at a pose.
+/// @param layer_targets  per layer the target of its colour term (null or empty: `target`)
+inline EnergyTerms energy_terms(const Puppet& puppet, const Pose& pose, const ColorTarget& target,
+                                const std::vector<Correspondence>& corrs,
+                                const std::vector<const ColorTarget*>& layer_targets = {}) {
+  EnergyTerms e;
+  const Rendering r = render(puppet, pose, RenderOptions{target.width(), target.height()});
+  e.corrs = correspondence_energy(puppet, pose, corrs);
+  for (int l = 0; l < puppet.layer_count(); ++l) {
+    const Layer& layer = puppet.layers[l];
+    const MeshLocator loc(layer.mesh);
+    const ColorTarget& t =
+        (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
+    e.color += color_energy(puppet, pose, l, visible_reference_pixels(puppet, pose, l, r, loc), t, 0);
+    if (layer.parent >= 0) e.joint += joint_energy(puppet, pose, l);
+    if (layer.handle_count() > 1) {
+      Eigen::Matrix<double, Eigen::Dynamic, 2> V;
+      skin_vertices<double>(layer, pose.layers[l].data(), V);
+      e.arap += arap_energy(layer, V);
+    }
+  }
+  return e;
+}
+
+/// Per target pixel labelled l, its reference point on layer l (P⁻¹ through
+/// the posed mesh of l, which covers the layer's transparent margin too).
+/// @return W by H by 2, NaN where the labelled layer's mesh does not reach
+inline ImageF labelled_correspondence(const Puppet& puppet, const Pose& pose, const LabelImage& labels) {
+  const int W = labels.width, H = labels.height;
+  ImageF out(W, H, 2, std::numeric_limits<float>::quiet_NaN());
+  const std::vector<Eigen::MatrixX2d> posed = posed_vertices(puppet, pose);
+  for (int l = 0; l < puppet.layer_count(); ++l)
+    detail::segment::for_each_covered_pixel(puppet.layers[l], posed[l], W, H, [&](int x, int y, double rx, double ry) {
+      if (labels(x, y) != l) return;
+      out(x, y, 0) = static_cast<float>(rx);
+      out(x, y, 1) = static_cast<float>(ry);
+    });
+  return out;
+}
+
+/// Fits the puppet, from `start`, to one frame (SPEC §2).
+/// @param puppet    a built puppet
+/// @param start     the starting pose Θ_0 (the reference, or the fit of the frame this one follows)
+/// @param frame     the target: RGB and the character mask (any size)
+/// @param progress  optional; called after each iteration, returns false to cancel
+inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
+                                  const CaptureOptions& options = {}, const CaptureCallback& progress = {}) {
+  using namespace detail::capture;
+  const auto t0 = std::chrono::steady_clock::now();
+  auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
+  check_target_frame(frame, "");
+  if (!start.fits(puppet)) throw Error("", "the start pose does not fit the puppet");
+  const int W = frame.width(), H = frame.height(), L = puppet.layer_count();
+  const RenderOptions at_frame{W, H};
+
+  CaptureResult out;
+  Pose pose = start;
+  // The character may be anywhere in the frame: recentre a start that misses it.
+  {
+    const Rendering r0 = render(puppet, pose, at_frame);
+    if (mask_iou(r0.alpha, frame.mask) < options.recentre_below_iou && character_pixel_count(r0.alpha) > 0) {
+      const Vec2d d = mask_centroid(frame.mask) - mask_centroid(r0.alpha);
+      // Moving the root moves everything attached to it: every layer follows by the same offset.
+      for (int l = 0; l < L; ++l)
+        for (int i = 0; i < puppet.layers[l].handle_count(); ++i) {
+          pose.layers[l][3 * i + 1] += d.x() / pose.scale;
+          pose.layers[l][3 * i + 2] += d.y() / pose.scale;
+        }
+    }
+  }
+
+  const Rendering reference = composite_reference(puppet);
+  const ColorTarget whole = make_color_target(frame.rgb, frame.mask, std::max(options.levels, options.refine_levels));
+  std::vector<ColorTarget> per_layer;
+  std::vector<const ColorTarget*> layer_targets;
+  std::vector<Mask> soft;
+  std::vector<Correspondence> corrs;
+  LayerSegmentation seg;
+  DenseRegistrationOptions dense = options.dense;
+  dense.solver.num_threads = options.threads;
+  dense.tau_corrs = options.use_correspondences ? options.dense.tau_corrs : 0.0;
+  dense.tau_joint = options.use_joints ? options.dense.tau_joint : 0.0;
+  dense.tau_arap = options.use_arap ? options.dense.tau_arap : 0.0;
+  dense.correspondence_loss_px = options.correspondence_loss_px;
+  ImageMatchOptions matching = options.matching;
+  matching.match.threads = options.threads;
+
+  for (int it = 1; it <= std::max(1, options.max_iterations); ++it) {
+    // §2.1 sparse correspondence; per layer inside the soft masks from the second iteration.
+    if (options.use_correspondences) {
+      // [choice] The first iteration has no soft masks yet: every layer is
+      // matched within the whole character, still voting per layer.
+      const std::vector<Mask> whole_masks(static_cast<std::size_t>(L), frame.mask);
+      const ImageMatch m = match_images(reference.color, reference.alpha, frame.rgb, frame.mask, matching,
+                                        &reference.layer, soft.empty() ? &whole_masks : &soft);
+      corrs = to_correspondences(m, reference.layer, options.min_match_confidence);
+    }
+    // §2.2 dense registration.
+    dense.tau_color = options.use_color ? options.tau_color_per_iteration * it : 0.0;
+    if (it > 1) {
+      dense.coarsest_level = std::max(0, options.refine_levels - 1);
+      dense.rotation_range = dense.root_rotation_range = 0;
+    }
+    const Pose before = pose;
+    pose = register_dense(puppet, pose, whole, corrs, dense, layer_targets);
+    // §2.3 hard segmentation, §2.4 soft masks.
+    seg = segment_layers(puppet, pose, frame.rgb, frame.mask, options.segmentation);
+    const SoftMasks sm = soft_masks(puppet, pose, frame.rgb, frame.mask, seg, options.soft_masks);
+    soft = sm.masks;
+    if (options.use_soft_masks) {
+      per_layer.clear();
+      per_layer.reserve(static_cast<std::size_t>(L));
+      for (int l = 0; l < L; ++l)
+        per_layer.push_back(make_color_target(frame.rgb, soft[static_cast<std::size_t>(l)], options.refine_levels));
+      layer_targets.clear();
+      for (const ColorTarget& t : per_layer) layer_targets.push_back(&t);
+    }
+    out.iterations = it;
+    const double moved = max_vertex_motion(puppet, before, pose);
+    CaptureProgress pr;
+    pr.iteration = it;
+    pr.max_iterations = options.max_iterations;
+    pr.moved_px = moved;
+    pr.seconds = elapsed();
+    if (progress) {
+      EnergyTerms e = energy_terms(puppet, pose, whole, corrs, layer_targets);
+      e.tau_color = dense.tau_color, e.tau_corrs = dense.tau_corrs, e.tau_joint = dense.tau_joint,
+      e.tau_arap = dense.tau_arap;
+      pr.energy = e.total();
+      if (!progress(pr)) {
+        out.cancelled = true;
+        break;
+      }
+    }
+    if (moved < options.convergence_px) {
+      out.converged = true;
+      break;
+    }
+  }
+
+  out.pose = pose;
+  out.rendering = render(puppet, pose, at_frame);
+  out.labels = seg.labels;
+  out.soft_masks = soft;
+  out.matches = corrs;
+  out.correspondence = labelled_correspondence(puppet, pose, seg.labels);
+  out.energy = energy_terms(puppet, pose, whole, corrs, layer_targets);
+  out.energy.tau_color = dense.tau_color, out.energy.tau_corrs = dense.tau_corrs;
+  out.energy.tau_joint = dense.tau_joint, out.energy.tau_arap = dense.tau_arap;
+  // Confidence: colour agreement of the labelled layers × overlap.
+  double agree = 0;
+  long n = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      if (frame.mask(x, y) < 128) continue;
+      const int l = seg.labels(x, y);
+      agree += l >= 0 ? seg.confidence[static_cast<std::size_t>(l)](x, y) : 0.0;
+      ++n;
+    }
+  out.color_agreement = n > 0 ? agree / double(n) : 0.0;
+  out.overlap = mask_iou(out.rendering.alpha, frame.mask);
+  out.confidence = std::clamp(out.color_agreement * out.overlap, 0.0, 1.0);
+  out.seconds = elapsed();
+  return out;
+}
+
+}  // namespace lpuppet
