@@ -5,4 +5,5 @@ int run_render(int argc, char** argv);
 int run_generate(int argc, char** argv);
 int run_check(int argc, char** argv);
 int run_demo(int argc, char** argv);
+int run_fit(int argc, char** argv);
 }  // namespace lpuppet::cli

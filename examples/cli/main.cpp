@@ -17,6 +17,7 @@ const char* kUsage =
     "commands:\n"
     "  generate   make a cartoon character puppet, posed frames and their ground truth\n"
     "  check      validate a puppet folder and draw its layers, meshes, handles, joints, weights\n"
+    "  fit        fit a puppet to frames: poses, labels, warped and overlay images, tracks\n"
     "  render     render a puppet at the poses of a poses.json\n"
     "  demo       generate a character, check it and render it at its poses, into one folder\n";
 }
@@ -33,6 +34,7 @@ int main(int argc, char** argv) {
     if (cmd == "generate") return run_generate(argc, argv);
     if (cmd == "check") return run_check(argc, argv);
     if (cmd == "demo") return run_demo(argc, argv);
+    if (cmd == "fit") return run_fit(argc, argv);
     std::cerr << "lpuppet: unknown command '" << cmd << "' (see lpuppet --help)\n";
     return 2;
   } catch (const lpuppet::Error& e) {

@@ -106,3 +106,36 @@ TEST_CASE("add_arap_residuals: the solver's cost is τ (E_arap − 4), and an in
   CHECK_FALSE(no_inverted_face(l, posed(l, p)));
   CHECK(std::isinf(problem.cost()));
 }
+
+TEST_CASE("BatchedArapCost: the same residuals and Jacobian as one ChainedCost a face") {
+  const Layer l = test::rect_layer("a", 80, 60, 10, 10, 60, 50, 1, {Vec2d(15, 15), Vec2d(55, 45), Vec2d(20, 45)});
+  Eigen::VectorXd p(9);
+  p << 0.2, 3, -2, -0.1, 5, 1, 0.05, -1, 2;
+  Problem batched, per_face;
+  add_arap_residuals(batched, l, p.data(), 1.7, true);
+  add_arap_residuals(per_face, l, p.data(), 1.7, false);
+  REQUIRE(batched.residual_blocks().size() == 1);
+  REQUIRE(static_cast<int>(per_face.residual_blocks().size()) == l.mesh.face_count());
+  CHECK(batched.cost() == doctest::Approx(per_face.cost()).epsilon(1e-12));
+  // Jacobians, face by face.
+  const CostFunction& big = *batched.residual_blocks()[0].cost;
+  std::vector<double> rb(static_cast<std::size_t>(big.num_residuals())), jb(rb.size() * 9);
+  const double* pp[1] = {p.data()};
+  double* Jb[1] = {jb.data()};
+  REQUIRE(big.evaluate(pp, rb.data(), Jb));
+  double max_dr = 0, max_dj = 0;
+  for (int f = 0; f < l.mesh.face_count(); ++f) {
+    const CostFunction& one = *per_face.residual_blocks()[static_cast<std::size_t>(f)].cost;
+    double r[3], j[27];
+    double* J[1] = {j};
+    REQUIRE(one.evaluate(pp, r, J));
+    for (int i = 0; i < 3; ++i) max_dr = std::max(max_dr, std::abs(r[i] - rb[3 * f + i]));
+    for (int i = 0; i < 27; ++i) max_dj = std::max(max_dj, std::abs(j[i] - jb[27 * f + i]));
+  }
+  CHECK(max_dr < 1e-12);
+  CHECK(max_dj < 1e-10);
+  // Without Jacobians, and an inverted face is rejected.
+  REQUIRE(big.evaluate(pp, rb.data(), nullptr));
+  p[3] = 3.14159;
+  CHECK_FALSE(big.evaluate(pp, rb.data(), nullptr));
+}

@@ -15,6 +15,7 @@
 #include <memory>
 #include <vector>
 
+#include "../core/dual.hpp"
 #include "../model/puppet.hpp"
 #include "../solve/problem.hpp"
 #include "chained_cost.hpp"
@@ -101,11 +102,98 @@ inline bool no_inverted_face(const Layer& layer, const Eigen::MatrixX2d& posed) 
   return true;
 }
 
+/// τ_arap E_arap of a whole layer as one residual block (3 residuals a face):
+/// the posed vertices and their derivatives by the handle parameters are
+/// computed once per evaluation (LBS is linear in the vertex weights), then
+/// each face's ArapElement runs on Dual<double, 6> over its three vertices
+/// and is chained, J_f = ∂r/∂q · ∂q/∂Θ. Same residuals as one ChainedCost a
+/// face, without the per-face skinning.
+class BatchedArapCost : public CostFunction {
+ public:
+  BatchedArapCost(const Layer& layer, double tau) : layer_(layer) {
+    const Eigen::VectorXd area = face_areas(layer.mesh);
+    const double total = area.sum();
+    for (int f = 0; f < layer.mesh.face_count(); ++f)
+      elements_.push_back(ArapElement::from_rest(layer.mesh.vertex(layer.mesh.F(f, 0)),
+                                                 layer.mesh.vertex(layer.mesh.F(f, 1)),
+                                                 layer.mesh.vertex(layer.mesh.F(f, 2)), 2.0 * tau * area[f] / total));
+    num_residuals_ = 3 * layer.mesh.face_count();
+    block_sizes_ = {layer.parameter_count()};
+  }
+
+  bool evaluate(double const* const* parameters, double* residuals, double** jacobians) const override {
+    const double* p = parameters[0];
+    const int V = layer_.mesh.vertex_count(), K = layer_.handle_count(), P = 3 * K;
+    const bool want_j = jacobians && jacobians[0];
+    // Posed vertices q_v = Σ_i w_vi (R(θ_i)(x_v − h_i) + h_i + t_i) and ∂q_v/∂Θ (2 by P each).
+    Eigen::MatrixX2d q(V, 2);
+    Eigen::MatrixXd dq;
+    if (want_j) dq.setZero(2 * V, P);
+    for (int v = 0; v < V; ++v) {
+      const Vec2d x = layer_.mesh.vertex(v);
+      Vec2d sum = Vec2d::Zero();
+      for (int i = 0; i < K; ++i) {
+        const double w = layer_.weights(v, i);
+        if (w == 0) continue;
+        const double c = std::cos(p[3 * i]), s = std::sin(p[3 * i]);
+        const Vec2d d = x - layer_.handles[i];
+        const Vec2d r(c * d.x() - s * d.y(), s * d.x() + c * d.y());
+        sum += w * (r + layer_.handles[i] + Vec2d(p[3 * i + 1], p[3 * i + 2]));
+        if (want_j) {
+          dq(2 * v, 3 * i) = -w * r.y();  // ∂R(θ)d/∂θ = (−(R d)_y, (R d)_x)
+          dq(2 * v + 1, 3 * i) = w * r.x();
+          dq(2 * v, 3 * i + 1) = w;
+          dq(2 * v + 1, 3 * i + 2) = w;
+        }
+      }
+      q.row(v) = sum.transpose();
+    }
+    using D6 = Dual<double, 6>;
+    for (int f = 0; f < layer_.mesh.face_count(); ++f) {
+      const int vi[3] = {layer_.mesh.F(f, 0), layer_.mesh.F(f, 1), layer_.mesh.F(f, 2)};
+      double* r = residuals + 3 * f;
+      if (!want_j) {
+        const double pts[9] = {q(vi[0], 0), q(vi[0], 1), 0, q(vi[1], 0), q(vi[1], 1), 0, q(vi[2], 0), q(vi[2], 1), 0};
+        if (!elements_[static_cast<std::size_t>(f)](pts, r)) return false;
+        continue;
+      }
+      D6 pts[9];
+      for (int k = 0; k < 3; ++k) {
+        pts[3 * k] = D6::variable(q(vi[k], 0), 2 * k);
+        pts[3 * k + 1] = D6::variable(q(vi[k], 1), 2 * k + 1);
+        pts[3 * k + 2] = D6(0.0);
+      }
+      D6 out[3];
+      if (!elements_[static_cast<std::size_t>(f)](pts, out)) return false;
+      for (int j = 0; j < 3; ++j) {
+        r[j] = out[j].a;
+        double* row = jacobians[0] + static_cast<std::size_t>(3 * f + j) * P;
+        for (int c = 0; c < P; ++c) {
+          double acc = 0;
+          for (int k = 0; k < 3; ++k) acc += out[j].v[2 * k] * dq(2 * vi[k], c) + out[j].v[2 * k + 1] * dq(2 * vi[k] + 1, c);
+          row[c] = acc;
+        }
+      }
+    }
+    return true;
+  }
+
+ private:
+  const Layer& layer_;
+  std::vector<ArapElement> elements_;
+};
+
 /// Adds τ_arap E_arap of a layer (one residual block a face, area-weighted mean).
 /// @param params  the layer's 3·#handles parameters (a parameter block of the problem)
 /// A rigid layer (one handle) has E_arap ≡ 4 and adds nothing.
-inline void add_arap_residuals(Problem& problem, const Layer& layer, double* params, double tau = 1.0) {
+/// @param batched  one BatchedArapCost for the layer (default) instead of one block a face
+inline void add_arap_residuals(Problem& problem, const Layer& layer, double* params, double tau = 1.0,
+                               bool batched = true) {
   if (layer.handle_count() <= 1 || layer.mesh.face_count() == 0) return;
+  if (batched) {
+    problem.add_residual_block(std::make_shared<BatchedArapCost>(layer, tau), nullptr, params);
+    return;
+  }
   const Eigen::VectorXd area = face_areas(layer.mesh);
   const double total = area.sum();
   const std::vector<LayerBlock> blocks = {LayerBlock{&layer.handles}};
