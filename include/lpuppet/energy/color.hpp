@@ -131,6 +131,19 @@ struct LayerColorPoints {
   std::vector<std::array<float, 3>> colours;
 };
 
+/// Every step-th point (raster order), for a blurred level where neighbouring
+/// pixels say the same [choice]: the term stays a mean over its elements.
+inline LayerColorPoints every_nth_point(const LayerColorPoints& cp, int step) {
+  if (step <= 1) return cp;
+  LayerColorPoints out;
+  out.layer = cp.layer;
+  for (std::size_t k = 0; k < cp.points.size(); k += static_cast<std::size_t>(step)) {
+    out.points.push_back(cp.points[k]);
+    out.colours.push_back(cp.colours[k]);
+  }
+  return out;
+}
+
 inline LayerColorPoints color_points(const Puppet& puppet, int l, const MeshLocator& locator,
                                      const std::vector<Vec2d>& pixels) {
   LayerColorPoints out;

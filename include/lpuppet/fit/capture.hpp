@@ -15,6 +15,8 @@
 #include <limits>
 #include <string>
 #include <vector>
+#include <cstdio>
+#include <cstdlib>
 
 #include "../energy/arap.hpp"
 #include "../energy/color.hpp"
@@ -49,6 +51,11 @@ struct CaptureOptions {
   SoftMaskOptions soft_masks;
   /// Correspondences whose confidence ω(q, corr q)/max ω is below this are dropped [choice].
   double min_match_confidence = 0.05;
+  /// [choice] Sparse correspondences and soft masks are computed again in each
+  /// iteration until one moves no vertex more than this, then held: a re-vote
+  /// or a segmentation that flips a few matches or border pixels moves the pose
+  /// by a few tenths of a pixel forever, and the loop would never meet convergence_px.
+  double rematch_until_px = 1.0;
   /// [choice] robust loss on the correspondence term: Cauchy with this scale
   /// in px (0: plain squares as SPEC §2.2 writes E_corrs). A wrong match then
   /// pulls with a bounded force instead of one that grows with its error.
@@ -245,9 +252,10 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
   ImageMatchOptions matching = options.matching;
   matching.match.threads = options.threads;
 
+  bool rematch = true;
   for (int it = 1; it <= std::max(1, options.max_iterations); ++it) {
     // §2.1 sparse correspondence; per layer inside the soft masks from the second iteration.
-    if (options.use_correspondences) {
+    if (options.use_correspondences && rematch) {
       // [choice] The first iteration has no soft masks yet: every layer is
       // matched within the whole character, still voting per layer.
       const std::vector<Mask> whole_masks(static_cast<std::size_t>(L), frame.mask);
@@ -265,9 +273,11 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
     pose = register_dense(puppet, pose, whole, corrs, dense, layer_targets);
     // §2.3 hard segmentation, §2.4 soft masks.
     seg = segment_layers(puppet, pose, frame.rgb, frame.mask, options.segmentation);
-    const SoftMasks sm = soft_masks(puppet, pose, frame.rgb, frame.mask, seg, options.soft_masks);
-    soft = sm.masks;
-    if (options.use_soft_masks) {
+    if (rematch || soft.empty()) {
+      const SoftMasks sm = soft_masks(puppet, pose, frame.rgb, frame.mask, seg, options.soft_masks);
+      soft = sm.masks;
+    }
+    if (options.use_soft_masks && (rematch || per_layer.empty())) {
       per_layer.clear();
       per_layer.reserve(static_cast<std::size_t>(L));
       for (int l = 0; l < L; ++l)
@@ -277,6 +287,12 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
     }
     out.iterations = it;
     const double moved = max_vertex_motion(puppet, before, pose);
+    if (std::getenv("LPUPPET_DEBUG")) {
+      const std::vector<Eigen::MatrixX2d> va = posed_vertices(puppet, before), vb = posed_vertices(puppet, pose);
+      std::fprintf(stderr, "it %d:", it);
+      for (int l = 0; l < L; ++l) std::fprintf(stderr, " %.2f", (va[l] - vb[l]).rowwise().norm().maxCoeff());
+      std::fprintf(stderr, " | corrs %zu\n", corrs.size());
+    }
     CaptureProgress pr;
     pr.iteration = it;
     pr.max_iterations = options.max_iterations;
@@ -292,6 +308,7 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
         break;
       }
     }
+    if (moved < options.rematch_until_px) rematch = false;
     if (moved < options.convergence_px) {
       out.converged = true;
       break;

@@ -135,6 +135,10 @@ struct DenseRegistrationOptions {
   double search_loss_px = 5.0;
   /// Carry each child along with its parent once the parent is solved (carry_child).
   bool carry_children = true;
+  /// [choice] On a blurred level k the colour term uses 1 in 4^k of the layer's
+  /// pixels (never fewer than min_level_points); the finest level uses all.
+  bool subsample_levels = true;
+  int min_level_points = 1000;
   /// After the layer-by-layer pass, refine all layers and the scale together
   /// on the finest level (the same energy, every block free).
   bool joint_refinement = true;
@@ -186,6 +190,13 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
     for (int a = puppet.layers[l].parent, guard = 0; a >= 0 && guard < puppet.layer_count(); a = puppet.layers[a].parent, ++guard)
       subtree[a].push_back(l);
   }
+  // Level k of the target is blurred by σ = 2^k: 1 in min(4^k, n/min_level_points) points suffices there.
+  auto at_level = [&](const LayerColorPoints& cp, int level) {
+    int step = 1;
+    for (int k = 0; k < level; ++k) step *= 4;
+    step = std::min(step, std::max(1, static_cast<int>(cp.points.size()) / std::max(1, options.min_level_points)));
+    return every_nth_point(cp, options.subsample_levels ? step : 1);
+  };
   auto target_of = [&](int l) -> const ColorTarget& {
     return (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
   };
@@ -205,7 +216,11 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         std::vector<int> moved = {l};
         moved.insert(moved.end(), subtree[l].begin(), subtree[l].end());
         std::vector<Eigen::VectorXd> keep, best;
-        for (int m : moved) keep.push_back(pose.layers[m]);
+        std::vector<LayerColorPoints> search_points;
+        for (int m : moved) {
+          keep.push_back(pose.layers[m]);
+          search_points.push_back(points[m]);  // all points: the search decides the mode
+        }
         best = keep;
         double best_cost = std::numeric_limits<double>::infinity();
         const int steps = static_cast<int>(std::floor(range / options.rotation_step + 1e-9));
@@ -218,7 +233,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
             turn_layer(puppet.layers[m], phi, c, pose.layers[m].data());
             const ColorTarget& tm = target_of(m);
             if (options.tau_color > 0)
-              cost += color_cost(puppet, points[m], pose.layers[m].data(), scale, tm, options.tau_color,
+              cost += color_cost(puppet, search_points[i], pose.layers[m].data(), scale, tm, options.tau_color,
                                  std::min(level, tm.levels() - 1));
             if (options.tau_corrs > 0)
               cost += correspondence_cost(puppet, m, locators[m], pose.layers[m].data(), scale, corrs, options.tau_corrs,
@@ -235,7 +250,8 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
       double* params = pose.layers[l].data();
       problem.add_parameter_block(params, layer.parameter_count());
       problem.add_parameter_block(&scale, 1);
-      if (options.tau_color > 0) add_color_residuals(problem, puppet, cp, params, &scale, t, options.tau_color, level);
+      if (options.tau_color > 0)
+        add_color_residuals(problem, puppet, at_level(cp, level), params, &scale, t, options.tau_color, level);
       if (options.tau_corrs > 0)
         add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs,
                                      options.correspondence_loss_px);

@@ -441,6 +441,9 @@ inline MatchResult match_keypoints(const std::vector<Keypoint>& ref, const Eigen
       if (local[static_cast<std::size_t>(mu.first)] >= 0) mg.emplace_back(local[static_cast<std::size_t>(mu.first)], mu.second);
     MatchOptions og = o;
     og.seed = detail::match::mix_seed(o.seed, 1000 + g);
+    // [choice] The rounds are shared by the layers in proportion to their keypoints (at least 1000 each).
+    og.rounds = std::min(o.rounds, std::max(1000, static_cast<int>(static_cast<long long>(o.rounds) *
+                                                                   static_cast<long long>(gr.size()) / std::max<Eigen::Index>(1, R))));
     int cast = 0;
     const Eigen::MatrixXd wg = vote(rpg, tp, cg, fg, mg, D, static_cast<int>(ref_desc.cols()), og, &cast);
     m.rounds_cast += cast;

@@ -151,34 +151,40 @@ class NormalEquations {
       std::vector<Eigen::VectorXd>& gc = chunk_g_;
       Ac.resize(static_cast<std::size_t>(chunks));
       gc.resize(static_cast<std::size_t>(chunks));
-      chunk_J_.resize(static_cast<std::size_t>(chunks));
-      chunk_r_.resize(static_cast<std::size_t>(chunks));
+      // Per residual block, the products of its free blocks' Jacobians
+      // (row-major m × size, mapped in place), added at the blocks' offsets.
       parallel_for_chunks(chunks, threads, [&](int c) {
+        using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
         const int begin = static_cast<int>(static_cast<long long>(nblocks) * c / chunks);
         const int end = static_cast<int>(static_cast<long long>(nblocks) * (c + 1) / chunks);
-        int rows = 0;
-        for (int i = begin; i < end; ++i) rows += rbs[i].cost->num_residuals();
-        Eigen::MatrixXd& Jc = chunk_J_[c];
-        Eigen::VectorXd& rc = chunk_r_[c];
-        Jc.setZero(rows, n_);
-        rc.resize(rows);
-        int row = 0;
+        Ac[c].setZero(n_, n_);
+        gc[c].setZero(n_);
+        std::vector<const double*> jk;
+        std::vector<int> bk;
         for (int i = begin; i < end; ++i) {
           const auto& rb = rbs[i];
           const int m = rb.cost->num_residuals();
           const double* jb = J.data() + rb.jacobian_offset;
+          jk.clear();
+          bk.clear();
           for (int b : rb.blocks) {
-            if (!pb[b].constant)
-              for (int k = 0; k < m; ++k)
-                for (int j = 0; j < pb[b].size; ++j) Jc(row + k, pb[b].offset + j) += jb[k * pb[b].size + j];
+            if (!pb[b].constant) jk.push_back(jb), bk.push_back(b);
             jb += static_cast<std::size_t>(m) * pb[b].size;
           }
-          rc.segment(row, m) = r.segment(rb.residual_offset, m);
-          row += m;
+          const Eigen::Map<const Eigen::VectorXd> rv(r.data() + rb.residual_offset, m);
+          for (std::size_t a = 0; a < jk.size(); ++a) {
+            const Eigen::Map<const RowMajor> Ja(jk[a], m, pb[bk[a]].size);
+            const int oa = pb[bk[a]].offset;
+            gc[c].segment(oa, Ja.cols()).noalias() += Ja.transpose() * rv;
+            Ac[c].block(oa, oa, Ja.cols(), Ja.cols()).selfadjointView<Eigen::Lower>().rankUpdate(Ja.transpose());
+            for (std::size_t b = 0; b < jk.size(); ++b) {
+              const int ob = pb[bk[b]].offset;
+              if (ob >= oa) continue;  // the lower triangle: rows of the later block
+              const Eigen::Map<const RowMajor> Jb(jk[b], m, pb[bk[b]].size);
+              Ac[c].block(oa, ob, Ja.cols(), Jb.cols()).noalias() += Ja.transpose() * Jb;
+            }
+          }
         }
-        Ac[c].setZero(n_, n_);
-        Ac[c].selfadjointView<Eigen::Lower>().rankUpdate(Jc.transpose());
-        gc[c].noalias() = Jc.transpose() * rc;
       });
       A_dense_ = Ac[0];
       g_ = gc[0];
@@ -276,8 +282,8 @@ class NormalEquations {
   std::vector<std::vector<int>> pair_start_;
   std::vector<int> diagonal_index_;
   Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>, Eigen::Lower> ldlt_;
-  std::vector<Eigen::MatrixXd> chunk_A_, chunk_J_;
-  std::vector<Eigen::VectorXd> chunk_g_, chunk_r_;
+  std::vector<Eigen::MatrixXd> chunk_A_;
+  std::vector<Eigen::VectorXd> chunk_g_;
   Eigen::MatrixXd dense_M_;
   Eigen::LDLT<Eigen::MatrixXd> dense_ldlt_;
   bool analysed_ = false;
