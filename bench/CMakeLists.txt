@@ -10,6 +10,7 @@ endfunction()
 
 lpuppet_bench(bench_model bench_model.cpp)
 lpuppet_bench(bench_segment bench_segment.cpp)
+lpuppet_bench(bench_accuracy bench_accuracy.cpp)
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench_match.cpp)
   lpuppet_bench(bench_match bench_match.cpp)
 endif()

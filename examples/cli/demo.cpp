@@ -31,14 +31,15 @@ const char* kHelp =
     "usage: lpuppet demo [--out DIR] [--kind KIND] [--seed N] [--frames N]\n"
     "\n"
     "Generates a cartoon character and a short sequence of poses, loads the puppet\n"
-    "back from its folder (as a user's puppet), checks it, renders it at the known\n"
-    "poses and measures how far the puppet's model is from the generator's finer one.\n"
-    "Writes into DIR (default out/demo):\n"
+    "back from its folder (as a user's puppet), checks it, fits it to the frames with\n"
+    "lpuppet fit and measures the fit against the ground truth. Writes into DIR\n"
+    "(default out/demo):\n"
     "  character/   the generated puppet folder, frames and ground truth\n"
     "  check.png    the puppet's layers, meshes, handles, joints and weights\n"
-    "  rendered/    the puppet rendered at each frame's known pose\n"
-    "  sheet.png    frames (top) and the rendered puppet over them (bottom)\n"
-    "  report.md    per frame: the puppet's error against the ground truth\n"
+    "  fitted/      what lpuppet fit wrote: poses.json, STEM.warped/overlay/labels.png, puppet/\n"
+    "  rendered/    the puppet rendered at each frame's known pose (the floor of any fit)\n"
+    "  sheet.png    frames (top), the fitted puppet over them (middle), the known pose (bottom)\n"
+    "  report.md    per frame: the fit's error against the ground truth, and the floor's\n"
     "\n"
     "  --kind KIND  articulated | deformable | mixed | occlusion | low-texture (default articulated)\n"
     "  --seed N     (default 1)   --frames N (default 6)\n";
@@ -116,49 +117,79 @@ int run_demo(int argc, char** argv) {
   write_image_atomically(dir + "/check.png", draw_puppet_check(puppet));
   const std::vector<PoseFrame> truth = read_poses(dir + "/character/truth/poses.json", puppet);
 
+  // Fit the frames exactly as a user would: lpuppet fit on the frame files.
+  std::printf("fitting %d frames (lpuppet fit, each frame from the previous fit)...\n", frames);
+  std::fflush(stdout);
+  {
+    std::vector<std::string> fit_args = {"lpuppet", "fit", "--puppet", dir + "/character/puppet",
+                                         "--out",   dir + "/fitted", "--quiet"};
+    for (const PoseFrame& f : truth) fit_args.push_back(dir + "/character/frames/" + f.image);
+    std::vector<char*> argv_fit;
+    for (std::string& a : fit_args) argv_fit.push_back(a.data());
+    if (run_fit(static_cast<int>(argv_fit.size()), argv_fit.data()) != 0) throw Error(dir + "/fitted", "lpuppet fit failed");
+  }
+  const std::vector<PoseFrame> fitted = read_poses(dir + "/fitted/poses.json", puppet);
+
   std::filesystem::create_directories(dir + "/rendered");
-  std::vector<cv::Mat> top, bottom;
+  std::vector<cv::Mat> top, middle, bottom;
   std::ostringstream md;
   md << "# lpuppet demo\n\nA generated " << to_string(kind) << " character (seed " << seed << "), "
-     << puppet.layer_count() << " layers, rendered at " << frames
-     << " known poses. The frames come from the generator's finer model; the error is where the puppet puts each "
-        "visible reference pixel, against the truth (the floor any fit can reach).\n\n"
-     << "| frame | visible pixels | mean error (px) | max error (px) | label agreement |\n|---|---|---|---|---|\n";
-  double mean_sum = 0;
-  for (const PoseFrame& f : truth) {
+     << puppet.layer_count() << " layers, " << frames
+     << " frames, fitted with `lpuppet fit` (each frame from the previous fit). The frames come from the "
+        "generator's finer model. Error: where the fit puts each visible reference pixel, against the truth, in "
+        "px; floor: the same for the puppet at the known pose (what the puppet's model itself allows). Labels: "
+        "pixels whose layer label (fitted labels, or the known pose's render) agrees with the truth.\n\n"
+     << "| frame | visible pixels | fit mean (px) | fit max (px) | floor mean (px) | labels | confidence | seconds |\n"
+     << "|---|---:|---:|---:|---:|---:|---:|---:|\n";
+  double fit_sum = 0, floor_sum = 0, sec_sum = 0;
+  for (std::size_t i = 0; i < truth.size(); ++i) {
+    const PoseFrame& f = truth[i];
     const std::string stem = std::filesystem::path(f.image).stem().string();
     const Rendering r = render(puppet, f.pose);
     write_rgba_png(dir + "/rendered/" + stem + ".png", r.color, r.alpha);
-    const FrameReport rep = compare_to_truth(puppet, f.pose, dir + "/character/truth", stem, r);
-    mean_sum += rep.mean_visible;
-    char line[256];
-    std::snprintf(line, sizeof line, "| %s | %d | %.3f | %.3f | %.4f |\n", stem.c_str(), rep.visible, rep.mean_visible,
-                  rep.max_visible, rep.label_agreement);
+    const FrameReport known = compare_to_truth(puppet, f.pose, dir + "/character/truth", stem, r);
+    Rendering fit_render;
+    fit_render.layer = read_labels_png(dir + "/fitted/" + stem + ".labels.png");
+    const FrameReport fit = compare_to_truth(puppet, fitted[i].pose, dir + "/character/truth", stem, fit_render);
+    fit_sum += fit.mean_visible;
+    floor_sum += known.mean_visible;
+    sec_sum += fitted[i].seconds;
+    char line[320];
+    std::snprintf(line, sizeof line, "| %s | %d | %.3f | %.2f | %.3f | %.4f | %.2f | %.2f |\n", stem.c_str(),
+                  fit.visible, fit.mean_visible, fit.max_visible, known.mean_visible, fit.label_agreement,
+                  fitted[i].confidence, fitted[i].seconds);
     md << line;
     ImageF frame_rgb;
     Mask frame_alpha;
     read_rgba(dir + "/character/frames/" + f.image, frame_rgb, frame_alpha);
-    cv::Mat a = to_bgr_over_checker(frame_rgb, frame_alpha), b = a.clone();
-    const cv::Mat warped = to_bgr_over_checker(r.color, r.alpha);
-    cv::addWeighted(b, 0.5, warped, 0.5, 0, b);
+    cv::Mat a = to_bgr_over_checker(frame_rgb, frame_alpha), b = a.clone(), c = a.clone();
+    cv::addWeighted(b, 0.5, to_bgr_over_checker(r.color, r.alpha), 0.5, 0, b);
+    ImageF warped;
+    Mask warped_alpha;
+    read_rgba(dir + "/fitted/" + stem + ".warped.png", warped, warped_alpha);
+    cv::addWeighted(c, 0.5, to_bgr_over_checker(warped, warped_alpha), 0.5, 0, c);
     top.push_back(a);
+    middle.push_back(c);
     bottom.push_back(b);
   }
-  cv::Mat row1, row2, sheet;
+  cv::Mat row1, row2, row3, sheet;
   cv::hconcat(top, row1);
-  cv::hconcat(bottom, row2);
-  cv::vconcat(row1, row2, sheet);
+  cv::hconcat(middle, row2);
+  cv::hconcat(bottom, row3);
+  cv::vconcat(std::vector<cv::Mat>{row1, row2, row3}, sheet);
   write_image_atomically(dir + "/sheet.png", sheet);
+  const double n = static_cast<double>(std::max<std::size_t>(1, truth.size()));
+  md << "\nMean over frames: fit " << fit_sum / n << " px (floor " << floor_sum / n << " px), " << sec_sum / n
+     << " s per frame.";
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  md << "\nMean over frames: " << mean_sum / std::max<std::size_t>(1, truth.size()) << " px. Took " << seconds
-     << " s.\n";
+  md << " The demo took " << seconds << " s.\n";
   {
     std::ofstream f(dir + "/report.md");
     f << md.str();
     if (!f) throw Error(dir + "/report.md", "cannot write");
   }
   folder.commit();
-  std::cout << md.str() << "\nwrote " << out << "/ (check.png, sheet.png, report.md, rendered/, character/)\n";
+  std::cout << md.str() << "\nwrote " << out << "/ (check.png, sheet.png, report.md, fitted/, rendered/, character/)\n";
   return 0;
 }
 

@@ -15,8 +15,6 @@
 #include <limits>
 #include <string>
 #include <vector>
-#include <cstdio>
-#include <cstdlib>
 
 #include "../energy/arap.hpp"
 #include "../energy/color.hpp"
@@ -43,6 +41,10 @@ struct CaptureOptions {
   /// later iterations start near the answer and use `refine_levels`.
   int levels = 4;
   int refine_levels = 1;
+  /// [choice] Search layer rotations (DenseRegistrationOptions) in every
+  /// iteration, not only the first: a limb that the first pass put in the
+  /// wrong place can still jump to the right one once the others are fitted.
+  bool search_every_iteration = false;
   /// The first iteration searches layer rotations (DenseRegistrationOptions);
   /// later ones start from the previous iteration's pose and do not.
   DenseRegistrationOptions dense;
@@ -58,8 +60,11 @@ struct CaptureOptions {
   double rematch_until_px = 1.0;
   /// [choice] robust loss on the correspondence term: Cauchy with this scale
   /// in px (0: plain squares as SPEC §2.2 writes E_corrs). A wrong match then
-  /// pulls with a bounded force instead of one that grows with its error.
-  double correspondence_loss_px = 0;
+  /// pulls with a bounded force instead of one that grows with its error; a fit
+  /// that this leaves doubtful is retried with plain squares.
+  double correspondence_loss_px = 5;
+  /// [choice] Below this confidence the fit is tried again (capture_pose); 0: never.
+  double retry_below_confidence = 0.75;
   /// [choice] When the puppet at the start pose overlaps the frame's character
   /// by less than this IoU, the root is first moved so that the centroids
   /// agree (the character may be anywhere in a frame of another size).
@@ -205,13 +210,49 @@ inline ImageF labelled_correspondence(const Puppet& puppet, const Pose& pose, co
   return out;
 }
 
+namespace detail {
+namespace capture {
+inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
+                                  const CaptureOptions& options, const CaptureCallback& progress);
+}  // namespace capture
+}  // namespace detail
+
 /// Fits the puppet, from `start`, to one frame (SPEC §2).
+/// [choice] A fit whose confidence is below options.retry_below_confidence is
+/// tried again with plain squares on the correspondences and, if it did not
+/// start there, from the reference pose; the most confident fit is returned.
 /// @param puppet    a built puppet
 /// @param start     the starting pose Θ_0 (the reference, or the fit of the frame this one follows)
 /// @param frame     the target: RGB and the character mask (any size)
 /// @param progress  optional; called after each iteration, returns false to cancel
 inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
                                   const CaptureOptions& options = {}, const CaptureCallback& progress = {}) {
+  const auto t0 = std::chrono::steady_clock::now();
+  CaptureResult best = detail::capture::capture_once(puppet, start, frame, options, progress);
+  if (best.cancelled || !(best.confidence < options.retry_below_confidence)) return best;
+  std::vector<std::pair<Pose, CaptureOptions>> tries;
+  CaptureOptions plain = options;
+  plain.correspondence_loss_px = 0;
+  if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);
+  const Pose reference = Pose::reference(puppet);
+  bool at_reference = true;
+  for (std::size_t l = 0; l < start.layers.size(); ++l)
+    at_reference = at_reference && start.layers[l].isZero() && start.scale == 1.0;
+  if (!at_reference) tries.emplace_back(reference, options), tries.emplace_back(reference, plain);
+  for (const auto& [s, o] : tries) {
+    CaptureResult r = detail::capture::capture_once(puppet, s, frame, o, progress);
+    if (r.cancelled) break;
+    if (r.confidence > best.confidence) best = std::move(r);
+    if (!(best.confidence < options.retry_below_confidence)) break;
+  }
+  best.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return best;
+}
+
+namespace detail {
+namespace capture {
+inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
+                                  const CaptureOptions& options, const CaptureCallback& progress) {
   using namespace detail::capture;
   const auto t0 = std::chrono::steady_clock::now();
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
@@ -267,7 +308,7 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
     dense.tau_color = options.use_color ? options.tau_color_per_iteration * it : 0.0;
     if (it > 1) {
       dense.coarsest_level = std::max(0, options.refine_levels - 1);
-      dense.rotation_range = dense.root_rotation_range = 0;
+      if (!options.search_every_iteration) dense.rotation_range = dense.root_rotation_range = 0;
     }
     const Pose before = pose;
     pose = register_dense(puppet, pose, whole, corrs, dense, layer_targets);
@@ -287,15 +328,9 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
     }
     out.iterations = it;
     const double moved = max_vertex_motion(puppet, before, pose);
-    if (std::getenv("LPUPPET_DEBUG")) {
-      const std::vector<Eigen::MatrixX2d> va = posed_vertices(puppet, before), vb = posed_vertices(puppet, pose);
-      std::fprintf(stderr, "it %d:", it);
-      for (int l = 0; l < L; ++l) std::fprintf(stderr, " %.2f", (va[l] - vb[l]).rowwise().norm().maxCoeff());
-      std::fprintf(stderr, " | corrs %zu\n", corrs.size());
-    }
     CaptureProgress pr;
     pr.iteration = it;
-    pr.max_iterations = options.max_iterations;
+    pr.max_iterations = std::max(1, options.max_iterations);
     pr.moved_px = moved;
     pr.seconds = elapsed();
     if (progress) {
@@ -340,5 +375,7 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
   out.seconds = elapsed();
   return out;
 }
+}  // namespace capture
+}  // namespace detail
 
 }  // namespace lpuppet

@@ -138,6 +138,12 @@ struct DenseRegistrationOptions {
   /// [choice] On a blurred level k the colour term uses 1 in 4^k of the layer's
   /// pixels (never fewer than min_level_points); the finest level uses all.
   bool subsample_levels = true;
+  /// [choice] Before a child layer is solved, its correspondences must agree
+  /// with its joint: a match q → p is dropped when | ‖p − J‖ − s‖q − j‖ | exceeds
+  /// joint_consistency_px + joint_consistency_fraction · s‖q − j‖ (J: where the
+  /// placed parent puts the joint j). 0: keep every match.
+  double joint_consistency_px = 8.0;
+  double joint_consistency_fraction = 0.1;
   int min_level_points = 1000;
   /// After the layer-by-layer pass, refine all layers and the scale together
   /// on the finest level (the same energy, every block free).
@@ -200,9 +206,37 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
   auto target_of = [&](int l) -> const ColorTarget& {
     return (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
   };
+  // The correspondences in use: those of a child layer that disagree with its
+  // joint get weight 0 once its parent is placed (the mean stays over all).
+  std::vector<Correspondence> active = corrs;
   for (int l : puppet.tree_order()) {
     const Layer& layer = puppet.layers[l];
     const ColorTarget& t = target_of(l);
+    if (options.joint_consistency_px > 0 && layer.parent >= 0 && !layer.joints.empty()) {
+      // A point at distance r from the joint in the reference lands at about
+      // s·r from where the parent now puts the joint (rigid about the hinge).
+      const Vec2d j = layer.joints[0].at;
+      const Vec2d J = apply_scale<double>(
+          scale, puppet.centroid,
+          skin_point<double>(puppet.layers[layer.parent], pose.layers[layer.parent].data(), locators[layer.parent].locate(j)));
+      // When most of the layer's weight disagrees, the parent is the one that
+      // is wrong (its matches may be all wrong): keep them, they will move it
+      // in the joint refinement.
+      std::vector<std::size_t> drop;
+      double kept = 0, total = 0;
+      for (std::size_t i = 0; i < active.size(); ++i) {
+        const Correspondence& c = active[i];
+        if (c.layer != l || c.weight <= 0) continue;
+        const double r = scale * (c.reference - j).norm(), d = (c.target - J).norm();
+        total += c.weight;
+        if (std::abs(d - r) > options.joint_consistency_px + options.joint_consistency_fraction * r)
+          drop.push_back(i);
+        else
+          kept += c.weight;
+      }
+      if (kept >= 0.5 * total)
+        for (std::size_t i : drop) active[i].weight = 0;
+    }
     const LayerColorPoints& cp = points[l];
     const Eigen::VectorXd before = pose.layers[l];
     const int coarsest = options.coarsest_level < 0 ? t.levels() - 1 : std::min(options.coarsest_level, t.levels() - 1);
@@ -236,7 +270,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
               cost += color_cost(puppet, search_points[i], pose.layers[m].data(), scale, tm, options.tau_color,
                                  std::min(level, tm.levels() - 1));
             if (options.tau_corrs > 0)
-              cost += correspondence_cost(puppet, m, locators[m], pose.layers[m].data(), scale, corrs, options.tau_corrs,
+              cost += correspondence_cost(puppet, m, locators[m], pose.layers[m].data(), scale, active, options.tau_corrs,
                                           options.search_loss_px);
           }
           if (cost < best_cost) {
@@ -253,7 +287,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
       if (options.tau_color > 0)
         add_color_residuals(problem, puppet, at_level(cp, level), params, &scale, t, options.tau_color, level);
       if (options.tau_corrs > 0)
-        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs,
+        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, active, options.tau_corrs,
                                      options.correspondence_loss_px);
       if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
       if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0) {
@@ -297,7 +331,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         add_color_residuals(problem, puppet, l, locators[l], params, &scale,
                             visible_reference_pixels(puppet, pose, l, current, locators[l]), t, options.tau_color, 0);
       if (options.tau_corrs > 0)
-        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs,
+        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, active, options.tau_corrs,
                                      options.correspondence_loss_px);
       if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
       if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0)

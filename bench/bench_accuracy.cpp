@@ -1,0 +1,310 @@
+// The accuracy benchmark (issue 6): lpuppet against the baselines of SPEC §5,
+// the ablations of the paper's Figure 8 and the model's floor, on generated
+// characters with ground truth. Every (method, kind, seed) runs in a child
+// process, so that its peak memory is its own (wait4's ru_maxrss).
+//
+//   bench_accuracy [--kinds a,b] [--seeds N] [--frames N] [--methods m1,m2]
+//                  [--out FILE.md] [--threads N]
+//
+// Methods: lpuppet, single-layer-3, single-layer-6, layered-rigid, floor,
+// no-corrs, no-color, no-arap, no-joints, one-pass. Frames: random poses of
+// the generator (limbs uniformly within ±90°, body ±15°, scale 0.9–1.1), each
+// fitted from the previous frame's fit, as `lpuppet fit` does.
+#include <lpuppet/fit/baselines.hpp>
+#include <lpuppet/fit/capture.hpp>
+#include <lpuppet/fit/texture_completion.hpp>
+#include <lpuppet/synth/characters.hpp>
+#include <lpuppet/synth/ground_truth.hpp>
+#include <lpuppet/synth/posing.hpp>
+
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <fstream>
+#include <map>
+#include <sstream>
+#include <string>
+#include <vector>
+
+using namespace lpuppet;
+
+namespace {
+
+struct JobResult {
+  std::vector<float> visible, all;  // per reference pixel: |fitted − true| in px
+  std::vector<double> iou;          // per (frame, layer with ≥ 100 true pixels)
+  std::vector<double> seconds;      // per frame
+  long peak_kb = 0;
+};
+
+std::vector<std::string> split(const std::string& s) {
+  std::vector<std::string> out;
+  std::stringstream ss(s);
+  std::string part;
+  while (std::getline(ss, part, ','))
+    if (!part.empty()) out.push_back(part);
+  return out;
+}
+
+/// Errors of every opaque reference pixel of the puppet, through the model's fit.
+void add_errors(const ModelPuppet& model, const std::vector<MeshLocator>& locators, const Pose& pose,
+                const Puppet& puppet, const TruthFrame& f, JobResult& out) {
+  for (int l = 0; l < puppet.layer_count(); ++l) {
+    const int m = model.layer_of[static_cast<std::size_t>(l)];
+    const Layer& ml = model.puppet.layers[static_cast<std::size_t>(m)];
+    for (int y = 0; y < puppet.height; ++y)
+      for (int x = 0; x < puppet.width; ++x) {
+        const TruthValidity v = f.validity(l, x, y);
+        if (v == TruthValidity::absent) continue;
+        const Vec2d q = apply_scale<double>(
+            pose.scale, model.puppet.centroid,
+            skin_point<double>(ml, pose.layers[static_cast<std::size_t>(m)].data(), locators[m].locate(Vec2d(x, y))));
+        const float d = static_cast<float>((q - Vec2d(f.location[l](x, y, 0), f.location[l](x, y, 1))).norm());
+        out.all.push_back(d);
+        if (v == TruthValidity::visible) out.visible.push_back(d);
+      }
+  }
+}
+
+void add_iou(const LabelImage& labels, const LabelImage& truth, int layers, JobResult& out) {
+  for (int l = 0; l < layers; ++l) {
+    long inter = 0, uni = 0, t = 0;
+    for (std::size_t i = 0; i < truth.data.size(); ++i) {
+      const bool a = labels.data[i] == l, b = truth.data[i] == l;
+      inter += a && b;
+      uni += a || b;
+      t += b;
+    }
+    if (t >= 100) out.iou.push_back(double(inter) / double(uni));
+  }
+}
+
+/// The model's floor: the puppet fitted with true correspondences (every 3rd
+/// visible pixel of each layer) and its ARAP and joint terms, no colour.
+Pose floor_fit(const Puppet& puppet, const Pose& start, const TruthFrame& f) {
+  std::vector<Correspondence> corrs;
+  for (int l = 0; l < puppet.layer_count(); ++l)
+    for (int y = 0; y < puppet.height; y += 3)
+      for (int x = 0; x < puppet.width; x += 3)
+        if (f.validity(l, x, y) == TruthValidity::visible)
+          corrs.push_back({l, Vec2d(x, y), Vec2d(f.location[l](x, y, 0), f.location[l](x, y, 1)), 1.0});
+  DenseRegistrationOptions o;
+  o.tau_color = 0;
+  const ColorTarget t = make_color_target(f.rgb, f.alpha, 1);
+  return register_dense(puppet, start, t, corrs, o);
+}
+
+JobResult run_job(const std::string& method, CharacterKind kind, int seed, int frames, int threads) {
+  JobResult out;
+  const GeneratedCharacter gc = make_character(kind, static_cast<std::uint64_t>(seed));
+  const Puppet puppet = gc.built_puppet();
+  const std::vector<Pose> poses = random_sequence(gc.truth, 1000 + static_cast<std::uint64_t>(seed), frames);
+  ModelPuppet model = method == "single-layer-3"  ? single_layer_model(puppet, 3)
+                      : method == "single-layer-6" ? single_layer_model(puppet, 6)
+                      : method == "layered-rigid"  ? layered_rigid_model(puppet)
+                                                   : layered_model(puppet);
+  std::vector<MeshLocator> locators;
+  for (const Layer& l : model.puppet.layers) locators.emplace_back(l.mesh);
+  const Rendering reference = composite_reference(puppet);
+  CaptureOptions o;
+  o.threads = threads;
+  if (method == "no-corrs") o.use_correspondences = false;
+  if (method == "no-color") o.use_color = false;
+  if (method == "no-arap") o.use_arap = false;
+  if (method == "no-joints") o.use_joints = false;
+  if (method == "one-pass") o.max_iterations = 1;
+  Pose previous = Pose::reference(model.puppet);
+  for (int i = 0; i < frames; ++i) {
+    const TruthFrame f = render_truth(gc.truth, poses[static_cast<std::size_t>(i)], &puppet);
+    const TargetFrame frame{f.rgb, f.alpha};
+    const auto t0 = std::chrono::steady_clock::now();
+    Pose fitted;
+    LabelImage labels;
+    if (method == "floor") {
+      fitted = floor_fit(model.puppet, previous, f);
+      labels = render(model.puppet, fitted, RenderOptions{f.alpha.width, f.alpha.height}).layer;
+    } else {
+      const CaptureResult r = capture_pose(model.puppet, previous, frame, o);
+      complete_texture(model.puppet, r, frame);
+      fitted = r.pose;
+      labels = puppet_labels(model, r.labels, r.correspondence, reference);
+    }
+    out.seconds.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    add_errors(model, locators, fitted, puppet, f, out);
+    add_iou(labels, f.labels, puppet.layer_count(), out);
+    previous = fitted;
+  }
+  return out;
+}
+
+// ---- child processes ------------------------------------------------------
+
+void write_all(int fd, const void* data, std::size_t n) {
+  const char* p = static_cast<const char*>(data);
+  while (n > 0) {
+    const ssize_t w = ::write(fd, p, n);
+    if (w <= 0) _exit(3);
+    p += w;
+    n -= static_cast<std::size_t>(w);
+  }
+}
+bool read_all(int fd, void* data, std::size_t n) {
+  char* p = static_cast<char*>(data);
+  while (n > 0) {
+    const ssize_t r = ::read(fd, p, n);
+    if (r <= 0) return false;
+    p += r;
+    n -= static_cast<std::size_t>(r);
+  }
+  return true;
+}
+template <class T>
+void send(int fd, const std::vector<T>& v) {
+  const std::uint64_t n = v.size();
+  write_all(fd, &n, sizeof n);
+  write_all(fd, v.data(), n * sizeof(T));
+}
+template <class T>
+bool receive(int fd, std::vector<T>& v) {
+  std::uint64_t n = 0;
+  if (!read_all(fd, &n, sizeof n)) return false;
+  v.resize(n);
+  return read_all(fd, v.data(), n * sizeof(T));
+}
+
+bool run_in_child(const std::string& method, CharacterKind kind, int seed, int frames, int threads, JobResult& out) {
+  int fds[2];
+  if (pipe(fds) != 0) return false;
+  const pid_t pid = fork();
+  if (pid == 0) {
+    close(fds[0]);
+    try {
+      const JobResult r = run_job(method, kind, seed, frames, threads);
+      send(fds[1], r.visible);
+      send(fds[1], r.all);
+      send(fds[1], r.iou);
+      send(fds[1], r.seconds);
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "%s %s %d: %s\n", method.c_str(), to_string(kind), seed, e.what());
+      _exit(2);
+    }
+    close(fds[1]);
+    _exit(0);
+  }
+  close(fds[1]);
+  // Read before waiting: the child blocks on a full pipe otherwise.
+  const bool ok = receive(fds[0], out.visible) && receive(fds[0], out.all) && receive(fds[0], out.iou) &&
+                  receive(fds[0], out.seconds);
+  close(fds[0]);
+  int status = 0;
+  struct rusage ru {};
+  wait4(pid, &status, 0, &ru);
+  out.peak_kb = ru.ru_maxrss;
+  return ok && WIFEXITED(status) && WEXITSTATUS(status) == 0;
+}
+
+// ---- statistics ------------------------------------------------------------
+
+double mean(const std::vector<float>& v) {
+  double s = 0;
+  for (float x : v) s += x;
+  return v.empty() ? 0 : s / v.size();
+}
+double mean(const std::vector<double>& v) {
+  double s = 0;
+  for (double x : v) s += x;
+  return v.empty() ? 0 : s / v.size();
+}
+double quantile(std::vector<float> v, double q) {
+  if (v.empty()) return 0;
+  const std::size_t k = static_cast<std::size_t>(q * (v.size() - 1));
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
+  return v[k];
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::vector<std::string> kinds = {"articulated", "deformable", "mixed", "occlusion", "low-texture"};
+  std::vector<std::string> methods = {"lpuppet", "single-layer-3", "single-layer-6", "layered-rigid", "floor"};
+  int seeds = 5, frames = 6, threads = 1;
+  std::string out_path = "bench/results/accuracy.md";
+  for (int i = 1; i + 1 < argc; i += 2) {
+    const std::string a = argv[i], v = argv[i + 1];
+    if (a == "--kinds") kinds = split(v);
+    else if (a == "--methods") methods = split(v);
+    else if (a == "--seeds") seeds = std::atoi(v.c_str());
+    else if (a == "--frames") frames = std::atoi(v.c_str());
+    else if (a == "--threads") threads = std::atoi(v.c_str());
+    else if (a == "--out") out_path = v;
+    else {
+      std::fprintf(stderr, "bench_accuracy: unknown option %s\n", a.c_str());
+      return 2;
+    }
+  }
+  std::map<std::pair<std::string, std::string>, JobResult> results;  // (method, kind)
+  const auto t0 = std::chrono::steady_clock::now();
+  for (const std::string& kn : kinds) {
+    const CharacterKind kind = parse_character_kind(kn);
+    for (const std::string& m : methods)
+      for (int s = 1; s <= seeds; ++s) {
+        JobResult r;
+        if (!run_in_child(m, kind, s, frames, threads, r)) {
+          std::fprintf(stderr, "bench_accuracy: %s on %s seed %d failed\n", m.c_str(), kn.c_str(), s);
+          return 1;
+        }
+        JobResult& acc = results[{m, kn}];
+        acc.visible.insert(acc.visible.end(), r.visible.begin(), r.visible.end());
+        acc.all.insert(acc.all.end(), r.all.begin(), r.all.end());
+        acc.iou.insert(acc.iou.end(), r.iou.begin(), r.iou.end());
+        acc.seconds.insert(acc.seconds.end(), r.seconds.begin(), r.seconds.end());
+        acc.peak_kb = std::max(acc.peak_kb, r.peak_kb);
+        std::fprintf(stderr, "%-15s %-12s seed %d: visible mean %.2f px, %.2f s/frame (%.0f s so far)\n", m.c_str(),
+                     kn.c_str(), s, mean(r.visible), mean(r.seconds),
+                     std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+      }
+  }
+  std::ostringstream md;
+  md << "# Accuracy on generated characters\n\n"
+     << "`bench_accuracy --kinds " << [&] {
+          std::string s;
+          for (const auto& k : kinds) s += (s.empty() ? "" : ",") + k;
+          return s;
+        }() << " --seeds " << seeds << " --frames " << frames << " --methods " << [&] {
+          std::string s;
+          for (const auto& k : methods) s += (s.empty() ? "" : ",") + k;
+          return s;
+        }() << "`\n\n"
+     << seeds << " seeds × " << frames
+     << " frames per kind, 300×400; limbs uniformly within ±90°, body ±15°, scale 0.9–1.1; each frame fitted from "
+        "the previous fit. Error: distance in px between where the fit and the generator's (finer, differently "
+        "weighted) model put each opaque reference pixel; *visible*: pixels visible in the frame, *all*: hidden ones "
+        "too. IoU: per layer with at least 100 true pixels. Peak memory: the largest resident set of one "
+        "(method, seed) process. The floor: the puppet fitted to true correspondences of every 3rd visible pixel "
+        "(ARAP and joints, no colour), what the model itself allows.\n\n"
+     << "| kind | method | mean | median | p95 | mean (all) | IoU | s/frame | peak MB |\n"
+     << "|---|---|---:|---:|---:|---:|---:|---:|---:|\n";
+  char buf[512];
+  for (const std::string& kn : kinds)
+    for (const std::string& m : methods) {
+      const JobResult& r = results[{m, kn}];
+      std::snprintf(buf, sizeof buf, "| %s | %s | %.2f | %.2f | %.2f | %.2f | %.3f | %.2f | %.0f |\n", kn.c_str(),
+                    m.c_str(), mean(r.visible), quantile(r.visible, 0.5), quantile(r.visible, 0.95), mean(r.all),
+                    mean(r.iou), mean(r.seconds), r.peak_kb / 1024.0);
+      md << buf;
+    }
+  std::ofstream f(out_path);
+  f << md.str();
+  std::printf("%s", md.str().c_str());
+  if (!f) {
+    std::fprintf(stderr, "bench_accuracy: cannot write %s\n", out_path.c_str());
+    return 1;
+  }
+  return 0;
+}
