@@ -51,9 +51,14 @@
 #include "segment/soft_masks.hpp"
 
 // fit: registration of a puppet to a frame (SPEC §2)
+#include "fit/baselines.hpp"
+#include "fit/capture.hpp"
 #include "fit/dense_registration.hpp"
+#include "fit/target_frame.hpp"
+#include "fit/texture_completion.hpp"
 
 // io: puppet folders, images, poses (SPEC §6, §7)
+#include "io/frame_io.hpp"
 #include "io/image_io.hpp"
 #include "io/pose_io.hpp"
 #include "io/puppet_io.hpp"

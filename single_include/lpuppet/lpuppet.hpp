@@ -3129,34 +3129,40 @@ class NormalEquations {
       std::vector<Eigen::VectorXd>& gc = chunk_g_;
       Ac.resize(static_cast<std::size_t>(chunks));
       gc.resize(static_cast<std::size_t>(chunks));
-      chunk_J_.resize(static_cast<std::size_t>(chunks));
-      chunk_r_.resize(static_cast<std::size_t>(chunks));
+      // Per residual block, the products of its free blocks' Jacobians
+      // (row-major m × size, mapped in place), added at the blocks' offsets.
       parallel_for_chunks(chunks, threads, [&](int c) {
+        using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
         const int begin = static_cast<int>(static_cast<long long>(nblocks) * c / chunks);
         const int end = static_cast<int>(static_cast<long long>(nblocks) * (c + 1) / chunks);
-        int rows = 0;
-        for (int i = begin; i < end; ++i) rows += rbs[i].cost->num_residuals();
-        Eigen::MatrixXd& Jc = chunk_J_[c];
-        Eigen::VectorXd& rc = chunk_r_[c];
-        Jc.setZero(rows, n_);
-        rc.resize(rows);
-        int row = 0;
+        Ac[c].setZero(n_, n_);
+        gc[c].setZero(n_);
+        std::vector<const double*> jk;
+        std::vector<int> bk;
         for (int i = begin; i < end; ++i) {
           const auto& rb = rbs[i];
           const int m = rb.cost->num_residuals();
           const double* jb = J.data() + rb.jacobian_offset;
+          jk.clear();
+          bk.clear();
           for (int b : rb.blocks) {
-            if (!pb[b].constant)
-              for (int k = 0; k < m; ++k)
-                for (int j = 0; j < pb[b].size; ++j) Jc(row + k, pb[b].offset + j) += jb[k * pb[b].size + j];
+            if (!pb[b].constant) jk.push_back(jb), bk.push_back(b);
             jb += static_cast<std::size_t>(m) * pb[b].size;
           }
-          rc.segment(row, m) = r.segment(rb.residual_offset, m);
-          row += m;
+          const Eigen::Map<const Eigen::VectorXd> rv(r.data() + rb.residual_offset, m);
+          for (std::size_t a = 0; a < jk.size(); ++a) {
+            const Eigen::Map<const RowMajor> Ja(jk[a], m, pb[bk[a]].size);
+            const int oa = pb[bk[a]].offset;
+            gc[c].segment(oa, Ja.cols()).noalias() += Ja.transpose() * rv;
+            Ac[c].block(oa, oa, Ja.cols(), Ja.cols()).selfadjointView<Eigen::Lower>().rankUpdate(Ja.transpose());
+            for (std::size_t b = 0; b < jk.size(); ++b) {
+              const int ob = pb[bk[b]].offset;
+              if (ob >= oa) continue;  // the lower triangle: rows of the later block
+              const Eigen::Map<const RowMajor> Jb(jk[b], m, pb[bk[b]].size);
+              Ac[c].block(oa, ob, Ja.cols(), Jb.cols()).noalias() += Ja.transpose() * Jb;
+            }
+          }
         }
-        Ac[c].setZero(n_, n_);
-        Ac[c].selfadjointView<Eigen::Lower>().rankUpdate(Jc.transpose());
-        gc[c].noalias() = Jc.transpose() * rc;
       });
       A_dense_ = Ac[0];
       g_ = gc[0];
@@ -3254,8 +3260,8 @@ class NormalEquations {
   std::vector<std::vector<int>> pair_start_;
   std::vector<int> diagonal_index_;
   Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>, Eigen::Lower> ldlt_;
-  std::vector<Eigen::MatrixXd> chunk_A_, chunk_J_;
-  std::vector<Eigen::VectorXd> chunk_g_, chunk_r_;
+  std::vector<Eigen::MatrixXd> chunk_A_;
+  std::vector<Eigen::VectorXd> chunk_g_;
   Eigen::MatrixXd dense_M_;
   Eigen::LDLT<Eigen::MatrixXd> dense_ldlt_;
   bool analysed_ = false;
@@ -3866,11 +3872,98 @@ inline bool no_inverted_face(const Layer& layer, const Eigen::MatrixX2d& posed) 
   return true;
 }
 
+/// τ_arap E_arap of a whole layer as one residual block (3 residuals a face):
+/// the posed vertices and their derivatives by the handle parameters are
+/// computed once per evaluation (LBS is linear in the vertex weights), then
+/// each face's ArapElement runs on Dual<double, 6> over its three vertices
+/// and is chained, J_f = ∂r/∂q · ∂q/∂Θ. Same residuals as one ChainedCost a
+/// face, without the per-face skinning.
+class BatchedArapCost : public CostFunction {
+ public:
+  BatchedArapCost(const Layer& layer, double tau) : layer_(layer) {
+    const Eigen::VectorXd area = face_areas(layer.mesh);
+    const double total = area.sum();
+    for (int f = 0; f < layer.mesh.face_count(); ++f)
+      elements_.push_back(ArapElement::from_rest(layer.mesh.vertex(layer.mesh.F(f, 0)),
+                                                 layer.mesh.vertex(layer.mesh.F(f, 1)),
+                                                 layer.mesh.vertex(layer.mesh.F(f, 2)), 2.0 * tau * area[f] / total));
+    num_residuals_ = 3 * layer.mesh.face_count();
+    block_sizes_ = {layer.parameter_count()};
+  }
+
+  bool evaluate(double const* const* parameters, double* residuals, double** jacobians) const override {
+    const double* p = parameters[0];
+    const int V = layer_.mesh.vertex_count(), K = layer_.handle_count(), P = 3 * K;
+    const bool want_j = jacobians && jacobians[0];
+    // Posed vertices q_v = Σ_i w_vi (R(θ_i)(x_v − h_i) + h_i + t_i) and ∂q_v/∂Θ (2 by P each).
+    Eigen::MatrixX2d q(V, 2);
+    Eigen::MatrixXd dq;
+    if (want_j) dq.setZero(2 * V, P);
+    for (int v = 0; v < V; ++v) {
+      const Vec2d x = layer_.mesh.vertex(v);
+      Vec2d sum = Vec2d::Zero();
+      for (int i = 0; i < K; ++i) {
+        const double w = layer_.weights(v, i);
+        if (w == 0) continue;
+        const double c = std::cos(p[3 * i]), s = std::sin(p[3 * i]);
+        const Vec2d d = x - layer_.handles[i];
+        const Vec2d r(c * d.x() - s * d.y(), s * d.x() + c * d.y());
+        sum += w * (r + layer_.handles[i] + Vec2d(p[3 * i + 1], p[3 * i + 2]));
+        if (want_j) {
+          dq(2 * v, 3 * i) = -w * r.y();  // ∂R(θ)d/∂θ = (−(R d)_y, (R d)_x)
+          dq(2 * v + 1, 3 * i) = w * r.x();
+          dq(2 * v, 3 * i + 1) = w;
+          dq(2 * v + 1, 3 * i + 2) = w;
+        }
+      }
+      q.row(v) = sum.transpose();
+    }
+    using D6 = Dual<double, 6>;
+    for (int f = 0; f < layer_.mesh.face_count(); ++f) {
+      const int vi[3] = {layer_.mesh.F(f, 0), layer_.mesh.F(f, 1), layer_.mesh.F(f, 2)};
+      double* r = residuals + 3 * f;
+      if (!want_j) {
+        const double pts[9] = {q(vi[0], 0), q(vi[0], 1), 0, q(vi[1], 0), q(vi[1], 1), 0, q(vi[2], 0), q(vi[2], 1), 0};
+        if (!elements_[static_cast<std::size_t>(f)](pts, r)) return false;
+        continue;
+      }
+      D6 pts[9];
+      for (int k = 0; k < 3; ++k) {
+        pts[3 * k] = D6::variable(q(vi[k], 0), 2 * k);
+        pts[3 * k + 1] = D6::variable(q(vi[k], 1), 2 * k + 1);
+        pts[3 * k + 2] = D6(0.0);
+      }
+      D6 out[3];
+      if (!elements_[static_cast<std::size_t>(f)](pts, out)) return false;
+      for (int j = 0; j < 3; ++j) {
+        r[j] = out[j].a;
+        double* row = jacobians[0] + static_cast<std::size_t>(3 * f + j) * P;
+        for (int c = 0; c < P; ++c) {
+          double acc = 0;
+          for (int k = 0; k < 3; ++k) acc += out[j].v[2 * k] * dq(2 * vi[k], c) + out[j].v[2 * k + 1] * dq(2 * vi[k] + 1, c);
+          row[c] = acc;
+        }
+      }
+    }
+    return true;
+  }
+
+ private:
+  const Layer& layer_;
+  std::vector<ArapElement> elements_;
+};
+
 /// Adds τ_arap E_arap of a layer (one residual block a face, area-weighted mean).
 /// @param params  the layer's 3·#handles parameters (a parameter block of the problem)
 /// A rigid layer (one handle) has E_arap ≡ 4 and adds nothing.
-inline void add_arap_residuals(Problem& problem, const Layer& layer, double* params, double tau = 1.0) {
+/// @param batched  one BatchedArapCost for the layer (default) instead of one block a face
+inline void add_arap_residuals(Problem& problem, const Layer& layer, double* params, double tau = 1.0,
+                               bool batched = true) {
   if (layer.handle_count() <= 1 || layer.mesh.face_count() == 0) return;
+  if (batched) {
+    problem.add_residual_block(std::make_shared<BatchedArapCost>(layer, tau), nullptr, params);
+    return;
+  }
   const Eigen::VectorXd area = face_areas(layer.mesh);
   const double total = area.sum();
   const std::vector<LayerBlock> blocks = {LayerBlock{&layer.handles}};
@@ -4010,6 +4103,19 @@ struct LayerColorPoints {
   std::vector<std::array<float, 3>> colours;
 };
 
+/// Every step-th point (raster order), for a blurred level where neighbouring
+/// pixels say the same [choice]: the term stays a mean over its elements.
+inline LayerColorPoints every_nth_point(const LayerColorPoints& cp, int step) {
+  if (step <= 1) return cp;
+  LayerColorPoints out;
+  out.layer = cp.layer;
+  for (std::size_t k = 0; k < cp.points.size(); k += static_cast<std::size_t>(step)) {
+    out.points.push_back(cp.points[k]);
+    out.colours.push_back(cp.colours[k]);
+  }
+  return out;
+}
+
 inline LayerColorPoints color_points(const Puppet& puppet, int l, const MeshLocator& locator,
                                      const std::vector<Vec2d>& pixels) {
   LayerColorPoints out;
@@ -4138,28 +4244,33 @@ inline double correspondence_energy(const Puppet& puppet, const Pose& pose, cons
   return sum / static_cast<double>(corrs.size());
 }
 
-/// Adds τ_corrs E_corrs for the correspondences of one layer.
+/// Adds the share of τ_corrs E_corrs (the mean over all `corrs`, SPEC §2.2) that the correspondences of one layer carry.
 /// @param scale  the global scale's parameter block (1 value), or null to keep s = 1
 inline void add_correspondence_residuals(Problem& problem, const Puppet& puppet, int layer, const MeshLocator& locator,
                                          double* params, double* scale, const std::vector<Correspondence>& corrs,
-                                         double tau = 1.0) {
+                                         double tau = 1.0, double loss_scale_px = 0) {
   std::vector<const Correspondence*> mine;
   for (const Correspondence& c : corrs)
     if (c.layer == layer && c.weight > 0) mine.push_back(&c);
   if (mine.empty()) return;
   const Layer& l = puppet.layers[layer];
   const std::vector<LayerBlock> blocks = {LayerBlock{&l.handles}};
+  // The residual is √(2τω/n)(P − corr): a Cauchy scale of s px on it is s·√(2τω/n).
+  auto loss_for = [&](double sqrt_weight) -> std::shared_ptr<const LossFunction> {
+    if (loss_scale_px <= 0) return nullptr;
+    return std::make_shared<CauchyLoss>(loss_scale_px * sqrt_weight);
+  };
   for (const Correspondence* c : mine) {
     CorrespondenceElement e;
     e.target = c->target;
-    e.sqrt_weight = std::sqrt(2.0 * tau * c->weight / static_cast<double>(mine.size()));
+    e.sqrt_weight = std::sqrt(2.0 * tau * c->weight / static_cast<double>(corrs.size()));
     std::array<SkinnedPoint, 1> pts = {make_skinned_point(l, locator, c->reference)};
     auto cost = std::make_shared<ChainedCost<CorrespondenceElement, 1, 2>>(e, pts, blocks, scale != nullptr,
                                                                              puppet.centroid);
     if (scale)
-      problem.add_residual_block(cost, nullptr, params, scale);
+      problem.add_residual_block(cost, loss_for(e.sqrt_weight), params, scale);
     else
-      problem.add_residual_block(cost, nullptr, params);
+      problem.add_residual_block(cost, loss_for(e.sqrt_weight), params);
   }
 }
 
@@ -5694,6 +5805,10 @@ struct MatchOptions {
   std::uint64_t seed = 0;         ///< seed of the random draws
   int blocks = 16;                ///< fixed blocks of rounds, each with its own generator
   int threads = 1;                ///< threads the blocks run on (does not change the result)
+  /// [choice] With a layer restriction, each layer votes alone: its own
+  /// quadruplets, the aligned fraction over its own keypoints, confidences
+  /// relative to its own best. false: one vote over all keypoints.
+  bool vote_per_layer = true;
   NearestOptions nearest;         ///< descriptor-space search
 
   /// SPEC §2.1 word for word (eq. 4 and step 5 as written).
@@ -6017,9 +6132,54 @@ inline MatchResult match_keypoints(const std::vector<Keypoint>& ref, const Eigen
   std::vector<Vec2d> rp(static_cast<std::size_t>(R)), tp(static_cast<std::size_t>(T));
   for (Eigen::Index i = 0; i < R; ++i) rp[static_cast<std::size_t>(i)] = ref[static_cast<std::size_t>(i)].pos;
   for (Eigen::Index i = 0; i < T; ++i) tp[static_cast<std::size_t>(i)] = tgt[static_cast<std::size_t>(i)].pos;
-  m.omega = vote(rp, tp, m.compatible, m.feature_distance, m.mutual, D, static_cast<int>(ref_desc.cols()), o, &m.rounds_cast);
-  detail::match::finish_result(m);
+  if (!layers || !o.vote_per_layer) {
+    m.omega = vote(rp, tp, m.compatible, m.feature_distance, m.mutual, D, static_cast<int>(ref_desc.cols()), o,
+                   &m.rounds_cast);
+    detail::match::finish_result(m);
+    return m;
+  }
+  // Per layer: the layer's keypoints vote among themselves (the aligned
+  // fraction is over the layer), and confidences are relative to the layer's
+  // best, so that a small limb is not outvoted by the body.
+  m.omega = Eigen::MatrixXd::Zero(R, K);
+  m.corr.assign(static_cast<std::size_t>(R), -1);
+  m.confidence.assign(static_cast<std::size_t>(R), 0.0);
+  for (std::size_t g = 0; g < group_ref.size(); ++g) {
+    const std::vector<int>& gr = group_ref[g];
+    if (gr.empty()) continue;
+    std::vector<int> local(static_cast<std::size_t>(R), -1);
+    std::vector<Vec2d> rpg;
+    Eigen::MatrixXi cg(static_cast<Eigen::Index>(gr.size()), K);
+    Eigen::MatrixXf fg(static_cast<Eigen::Index>(gr.size()), K);
+    for (std::size_t i = 0; i < gr.size(); ++i) {
+      local[static_cast<std::size_t>(gr[i])] = static_cast<int>(i);
+      rpg.push_back(rp[static_cast<std::size_t>(gr[i])]);
+      cg.row(static_cast<Eigen::Index>(i)) = m.compatible.row(gr[i]);
+      fg.row(static_cast<Eigen::Index>(i)) = m.feature_distance.row(gr[i]);
+    }
+    std::vector<std::pair<int, int>> mg;
+    for (const auto& mu : m.mutual)
+      if (local[static_cast<std::size_t>(mu.first)] >= 0) mg.emplace_back(local[static_cast<std::size_t>(mu.first)], mu.second);
+    MatchOptions og = o;
+    og.seed = detail::match::mix_seed(o.seed, 1000 + g);
+    // [choice] The rounds are shared by the layers in proportion to their keypoints (at least 1000 each).
+    og.rounds = std::min(o.rounds, std::max(1000, static_cast<int>(static_cast<long long>(o.rounds) *
+                                                                   static_cast<long long>(gr.size()) / std::max<Eigen::Index>(1, R))));
+    int cast = 0;
+    const Eigen::MatrixXd wg = vote(rpg, tp, cg, fg, mg, D, static_cast<int>(ref_desc.cols()), og, &cast);
+    m.rounds_cast += cast;
+    MatchResult part;
+    part.compatible = cg;
+    part.omega = wg;
+    detail::match::finish_result(part);
+    for (std::size_t i = 0; i < gr.size(); ++i) {
+      m.omega.row(gr[i]) = wg.row(static_cast<Eigen::Index>(i));
+      m.corr[static_cast<std::size_t>(gr[i])] = part.corr[i];
+      m.confidence[static_cast<std::size_t>(gr[i])] = part.confidence[i];
+    }
+  }
   return m;
+
 }
 
 struct ImageMatchOptions {
@@ -8171,6 +8331,142 @@ inline SoftMaskReport score_soft_masks(const SoftMasks& masks, const LabelImage&
 // ---- end lpuppet/segment/soft_masks.hpp ----
 
 // fit: registration of a puppet to a frame (SPEC §2)
+// ---- begin lpuppet/fit/baselines.hpp ----
+/// @file baselines.hpp
+/// The baselines of SPEC §5 (paper §6.3), as puppets fitted by the same code:
+/// - single-layer ARAP (after Sýkora et al. 2009): one layer for the whole
+///   character (the reference composite), handles on a regular grid;
+/// - layered rigid (after GOTT, Zhu et al. 2016): every layer one handle.
+
+
+namespace lpuppet {
+
+/// A model fitted in place of the puppet, and which of its layers stands for
+/// each layer of the puppet (for tracks, errors and labels).
+struct ModelPuppet {
+  Puppet puppet;
+  std::vector<int> layer_of;  ///< per puppet layer, the model layer carrying its reference pixels
+};
+
+/// The puppet itself as a model (the identity map).
+inline ModelPuppet layered_model(const Puppet& puppet) {
+  ModelPuppet m{puppet, {}};
+  for (int l = 0; l < puppet.layer_count(); ++l) m.layer_of.push_back(l);
+  return m;
+}
+
+/// Single-layer ARAP baseline: one layer "character" holding the reference
+/// composite (what the drawing shows), with handles on a regular grid of
+/// `grid` cells along the longer side of the character's bounding box: one
+/// handle per cell that has opaque pixels, at the opaque pixel nearest the
+/// cell centre.
+/// @param puppet  a built puppet (its layers give the composite)
+/// @param grid    cells along the longer side (≥ 1); 3 is coarse, 6 fine
+inline ModelPuppet single_layer_model(const Puppet& puppet, int grid, const BuildOptions& build = {}) {
+  if (grid < 1) throw Error("--grid", "the grid needs at least one cell");
+  const Rendering ref = composite_reference(puppet);
+  Layer layer;
+  layer.name = "character";
+  layer.image = "character.png";
+  layer.texture = ref.color;
+  layer.alpha = ref.alpha;
+  int x0 = puppet.width, y0 = puppet.height, x1 = -1, y1 = -1;
+  for (int y = 0; y < puppet.height; ++y)
+    for (int x = 0; x < puppet.width; ++x)
+      if (opaque(ref.alpha, x, y)) x0 = std::min(x0, x), y0 = std::min(y0, y), x1 = std::max(x1, x), y1 = std::max(y1, y);
+  if (x1 < 0) throw Error("", "the puppet has no opaque pixel");
+  const double cell = std::max(x1 - x0 + 1, y1 - y0 + 1) / static_cast<double>(grid);
+  const int nx = std::max(1, static_cast<int>(std::ceil((x1 - x0 + 1) / cell)));
+  const int ny = std::max(1, static_cast<int>(std::ceil((y1 - y0 + 1) / cell)));
+  for (int j = 0; j < ny; ++j)
+    for (int i = 0; i < nx; ++i) {
+      const double cx = x0 + (i + 0.5) * cell - 0.5, cy = y0 + (j + 0.5) * cell - 0.5;
+      double best = std::numeric_limits<double>::infinity();
+      Vec2d pick;
+      for (int y = static_cast<int>(y0 + j * cell); y < std::min<double>(y0 + (j + 1) * cell, y1 + 1); ++y)
+        for (int x = static_cast<int>(x0 + i * cell); x < std::min<double>(x0 + (i + 1) * cell, x1 + 1); ++x) {
+          if (!opaque(ref.alpha, x, y)) continue;
+          const double d = (x - cx) * (x - cx) + (y - cy) * (y - cy);
+          if (d < best) best = d, pick = Vec2d(x, y);
+        }
+      if (best < std::numeric_limits<double>::infinity()) layer.handles.push_back(pick);
+    }
+  ModelPuppet m;
+  m.puppet.width = puppet.width;
+  m.puppet.height = puppet.height;
+  m.puppet.layers.push_back(std::move(layer));
+  build_puppet(m.puppet, build);
+  m.layer_of.assign(puppet.layers.size(), 0);
+  return m;
+}
+
+/// Layered rigid baseline: the puppet's layers, depths and joints, each with
+/// one handle (the handle nearest its opaque centroid), so that it moves rigidly.
+inline ModelPuppet layered_rigid_model(const Puppet& puppet, const BuildOptions& build = {}) {
+  ModelPuppet m = layered_model(puppet);
+  for (Layer& l : m.puppet.layers) {
+    if (l.handle_count() <= 1) continue;
+    Vec2d c = Vec2d::Zero();
+    double n = 0;
+    for (int y = 0; y < l.alpha.height; ++y)
+      for (int x = 0; x < l.alpha.width; ++x)
+        if (opaque(l.alpha, x, y)) c += Vec2d(x, y), n += 1;
+    if (n > 0) c /= n;
+    Vec2d best = l.handles[0];
+    for (const Vec2d& h : l.handles)
+      if ((h - c).squaredNorm() < (best - c).squaredNorm()) best = h;
+    l.handles = {best};
+    build_layer(l, build);
+  }
+  m.puppet.centroid = opaque_centroid(m.puppet);
+  return m;
+}
+
+/// Where a reference point of puppet layer `layer` lands under a model's fitted pose.
+inline Vec2d model_point(const ModelPuppet& model, const Pose& pose, int layer, const Vec2d& at) {
+  const int m = model.layer_of.at(static_cast<std::size_t>(layer));
+  const Layer& ml = model.puppet.layers[static_cast<std::size_t>(m)];
+  const MeshLocator loc(ml.mesh);
+  return apply_scale<double>(pose.scale, model.puppet.centroid,
+                             skin_point<double>(ml, pose.layers[static_cast<std::size_t>(m)].data(), loc.locate(at)));
+}
+
+/// The labels of a model's fit in terms of the puppet's layers: where the
+/// model is the puppet (or keeps its layers), its own labels; for the
+/// single-layer model, the puppet layer the reference composite shows at
+/// each pixel's reference point.
+/// @param labels          W by H model labels (−1 background)
+/// @param correspondence  W by H by 2 reference points (CaptureResult::correspondence)
+/// @param puppet_reference composite_reference(puppet) of the original puppet
+inline LabelImage puppet_labels(const ModelPuppet& model, const LabelImage& labels, const ImageF& correspondence,
+                                const Rendering& puppet_reference) {
+  const bool same = model.puppet.layer_count() == static_cast<int>(model.layer_of.size());
+  if (same) return labels;
+  LabelImage out(labels.width, labels.height, 1, -1);
+  for (int y = 0; y < labels.height; ++y)
+    for (int x = 0; x < labels.width; ++x) {
+      if (labels(x, y) < 0) continue;
+      const float rx = correspondence(x, y, 0), ry = correspondence(x, y, 1);
+      if (!std::isfinite(rx) || !std::isfinite(ry)) continue;
+      const int ix = static_cast<int>(std::lround(rx)), iy = static_cast<int>(std::lround(ry));
+      if (!puppet_reference.layer.contains(ix, iy)) continue;
+      out(x, y) = puppet_reference.layer(ix, iy);
+    }
+  return out;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/fit/baselines.hpp ----
+// ---- begin lpuppet/fit/capture.hpp ----
+/// @file capture.hpp
+/// Capturing the pose of one frame (paper §4, SPEC §2): repeat
+///   sparse correspondence (§2.1, per layer from the second iteration on)
+///   → dense registration layer by layer in tree order, τ_color = 3·it (§2.2)
+///   → hard segmentation (§2.3) → soft masks (§2.4)
+/// until no vertex moves more than 0.05 px or 12 iterations. The puppet is
+/// read, never changed: texture completion (§2.5) is a separate, explicit step
+/// (texture_completion.hpp).
+
 // ---- begin lpuppet/fit/dense_registration.hpp ----
 /// @file dense_registration.hpp
 /// Dense registration (paper §4.2, SPEC §2.2): minimise
@@ -8207,11 +8503,69 @@ inline Vec2d layer_pivot(const Layer& layer, const MeshLocator& locator, const d
   return skin_point<double>(layer, params, locator.locate(c));
 }
 
+/// The local rotation of a skinned layer at a reference point: the rotation
+/// part of the deformation gradient of the face holding it (θ for one handle).
+inline double layer_rotation_at(const Layer& layer, const double* params, const MeshPoint& mp) {
+  if (layer.handle_count() == 1 || mp.face < 0) return params[0];
+  Vec2d rest[3], posed[3];
+  for (int k = 0; k < 3; ++k) {
+    const int v = layer.mesh.F(mp.face, k);
+    rest[k] = layer.mesh.vertex(v);
+    posed[k] = blend<double>(params, layer.handles, layer.weights.row(v).transpose(), rest[k]);
+  }
+  Eigen::Matrix2d A, B;
+  A << rest[1] - rest[0], rest[2] - rest[0];
+  B << posed[1] - posed[0], posed[2] - posed[0];
+  if (std::abs(A.determinant()) < 1e-12) return params[0];
+  const Eigen::Matrix2d F = B * A.inverse();
+  return std::atan2(F(1, 0) - F(0, 1), F(0, 0) + F(1, 1));
+}
+
+/// [choice] Carries a child layer along with its parent's motion: turns it by
+/// the change of the parent's local rotation at their joint and moves it so
+/// that its joint lands where the parent now puts the joint. Without it a
+/// limb whose parent turned by 90° starts far from its joint.
+inline void carry_child(const Layer& parent, const MeshLocator& parent_locator, const double* parent_before,
+                        const double* parent_after, const Layer& child, const MeshLocator& child_locator,
+                        double* child_params) {
+  if (child.joints.empty()) return;
+  const Vec2d j = child.joints[0].at;
+  const MeshPoint pm = parent_locator.locate(j);
+  const double phi = layer_rotation_at(parent, parent_after, pm) - layer_rotation_at(parent, parent_before, pm);
+  const Vec2d target = skin_point<double>(parent, parent_after, pm);
+  const MeshPoint cm = child_locator.locate(j);
+  const Vec2d now = skin_point<double>(child, child_params, cm);
+  turn_layer(child, phi, now, child_params);
+  for (int i = 0; i < child.handle_count(); ++i) {
+    child_params[3 * i + 1] += target.x() - now.x();
+    child_params[3 * i + 2] += target.y() - now.y();
+  }
+}
+
+/// τ_corrs E_corrs of one layer under a Cauchy loss of scale delta px (the rotation search's score).
+inline double correspondence_cost(const Puppet& puppet, int l, const MeshLocator& locator, const double* params,
+                                  double scale, const std::vector<Correspondence>& corrs, double tau, double delta) {
+  double sum = 0;
+  int n = 0;
+  const double d2 = delta * delta;
+  for (const Correspondence& c : corrs) {
+    if (c.layer != l || c.weight <= 0) continue;
+    const Vec2d p = apply_scale<double>(scale, puppet.centroid,
+                                        skin_point<double>(puppet.layers[l], params, locator.locate(c.reference)));
+    sum += c.weight * d2 * std::log1p((p - c.target).squaredNorm() / d2);
+    ++n;
+  }
+  return n > 0 ? tau * sum / static_cast<double>(corrs.size()) : 0.0;  // the mean over all correspondences
+}
+
 struct DenseRegistrationOptions {
   double tau_color = 3.0;   ///< τ_color (SPEC §2.2: 3·it in iteration it)
   double tau_corrs = 1.0;   ///< τ_corrs
   double tau_joint = 1.0;   ///< τ_joint
   double tau_arap = 1.0;    ///< τ_arap
+  /// [choice] Cauchy loss on each correspondence with this scale in px (0: the
+  /// plain squares of SPEC §2.2); a wrong match then pulls with bounded force.
+  double correspondence_loss_px = 0;
   /// Coarse-to-fine: the levels of the ColorTarget used, coarsest first
   /// (all its levels by default, down to 0, the frame itself).
   int coarsest_level = -1;
@@ -8225,11 +8579,25 @@ struct DenseRegistrationOptions {
   /// root: about its centroid) by ±k·rotation_step up to ±rotation_range and
   /// start from the best [choice: two limbs of one colour make the colour
   /// energy bimodal, and its coarse levels alone do not always pick the right mode].
-  /// A prior on how far a layer turns between its start and the target: 40°
-  /// (the root 20°); farther motion is for the sparse correspondences (§2.1).
-  double rotation_range = 0.69813170079773179;
-  double root_rotation_range = 0.3490658503988659;
+  /// The search scores the colour term plus the layer's correspondences under
+  /// a Cauchy loss (scale search_loss_px). Ranges: the whole circle for a
+  /// child layer (limbs turn up to ±90° from any start), ±30° for the root.
+  double rotation_range = 3.1415926535897931;
+  double root_rotation_range = 0.52359877559829882;
   double rotation_step = 0.17453292519943295;  ///< 10°
+  double search_loss_px = 5.0;
+  /// Carry each child along with its parent once the parent is solved (carry_child).
+  bool carry_children = true;
+  /// [choice] On a blurred level k the colour term uses 1 in 4^k of the layer's
+  /// pixels (never fewer than min_level_points); the finest level uses all.
+  bool subsample_levels = true;
+  /// [choice] Before a child layer is solved, its correspondences must agree
+  /// with its joint: a match q → p is dropped when | ‖p − J‖ − s‖q − j‖ | exceeds
+  /// joint_consistency_px + joint_consistency_fraction · s‖q − j‖ (J: where the
+  /// placed parent puts the joint j). 0: keep every match.
+  double joint_consistency_px = 8.0;
+  double joint_consistency_fraction = 0.1;
+  int min_level_points = 1000;
   /// After the layer-by-layer pass, refine all layers and the scale together
   /// on the finest level (the same energy, every block free).
   bool joint_refinement = true;
@@ -8261,7 +8629,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
                            DenseRegistrationReport* report = nullptr) {
   Pose pose = start;
   double scale = pose.scale;
-  const Rendering current = render(puppet, start);
+  const Rendering current = render(puppet, start, RenderOptions{target.width(), target.height()});
   if (options.solve_scale) {
     double target_area = 0, render_area = 0;
     for (float m : target.mask[0].data) target_area += m;
@@ -8273,39 +8641,109 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
   for (const Layer& l : puppet.layers) locators.emplace_back(l.mesh);
   if (report) report->layers.assign(puppet.layers.size(), SolverSummary{});
   const auto t0 = std::chrono::steady_clock::now();
+  // The colour points of every layer (visible at the start) and each layer's descendants.
+  std::vector<LayerColorPoints> points(puppet.layers.size());
+  std::vector<std::vector<int>> subtree(puppet.layers.size());
+  for (int l = 0; l < puppet.layer_count(); ++l) {
+    points[l] = color_points(puppet, l, locators[l], visible_reference_pixels(puppet, pose, l, current, locators[l]));
+    for (int a = puppet.layers[l].parent, guard = 0; a >= 0 && guard < puppet.layer_count(); a = puppet.layers[a].parent, ++guard)
+      subtree[a].push_back(l);
+  }
+  // Level k of the target is blurred by σ = 2^k: 1 in min(4^k, n/min_level_points) points suffices there.
+  auto at_level = [&](const LayerColorPoints& cp, int level) {
+    int step = 1;
+    for (int k = 0; k < level; ++k) step *= 4;
+    step = std::min(step, std::max(1, static_cast<int>(cp.points.size()) / std::max(1, options.min_level_points)));
+    return every_nth_point(cp, options.subsample_levels ? step : 1);
+  };
+  auto target_of = [&](int l) -> const ColorTarget& {
+    return (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
+  };
+  // The correspondences in use: those of a child layer that disagree with its
+  // joint get weight 0 once its parent is placed (the mean stays over all).
+  std::vector<Correspondence> active = corrs;
   for (int l : puppet.tree_order()) {
     const Layer& layer = puppet.layers[l];
-    const ColorTarget& t =
-        (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
-    const LayerColorPoints cp =
-        color_points(puppet, l, locators[l], visible_reference_pixels(puppet, pose, l, current, locators[l]));
+    const ColorTarget& t = target_of(l);
+    if (options.joint_consistency_px > 0 && layer.parent >= 0 && !layer.joints.empty()) {
+      // A point at distance r from the joint in the reference lands at about
+      // s·r from where the parent now puts the joint (rigid about the hinge).
+      const Vec2d j = layer.joints[0].at;
+      const Vec2d J = apply_scale<double>(
+          scale, puppet.centroid,
+          skin_point<double>(puppet.layers[layer.parent], pose.layers[layer.parent].data(), locators[layer.parent].locate(j)));
+      // When most of the layer's weight disagrees, the parent is the one that
+      // is wrong (its matches may be all wrong): keep them, they will move it
+      // in the joint refinement.
+      std::vector<std::size_t> drop;
+      double kept = 0, total = 0;
+      for (std::size_t i = 0; i < active.size(); ++i) {
+        const Correspondence& c = active[i];
+        if (c.layer != l || c.weight <= 0) continue;
+        const double r = scale * (c.reference - j).norm(), d = (c.target - J).norm();
+        total += c.weight;
+        if (std::abs(d - r) > options.joint_consistency_px + options.joint_consistency_fraction * r)
+          drop.push_back(i);
+        else
+          kept += c.weight;
+      }
+      if (kept >= 0.5 * total)
+        for (std::size_t i : drop) active[i].weight = 0;
+    }
+    const LayerColorPoints& cp = points[l];
+    const Eigen::VectorXd before = pose.layers[l];
     const int coarsest = options.coarsest_level < 0 ? t.levels() - 1 : std::min(options.coarsest_level, t.levels() - 1);
     for (int level = coarsest; level >= 0; --level) {
       const double range = layer.parent < 0 ? options.root_rotation_range : options.rotation_range;
       if (level == coarsest && range > 0 && options.rotation_step > 0 && !cp.points.empty()) {
-        // Rotation search on the colour term of the coarsest level.
+        // Rotation search on the coarsest level: the layer turns about its
+        // joint with its descendants attached; scored by the colour term and
+        // the correspondences of the layer and its descendants.
         const Vec2d c = layer_pivot(layer, locators[l], pose.layers[l].data());
-        const Eigen::VectorXd keep = pose.layers[l];
-        Eigen::VectorXd best = keep;
+        std::vector<int> moved = {l};
+        moved.insert(moved.end(), subtree[l].begin(), subtree[l].end());
+        std::vector<Eigen::VectorXd> keep, best;
+        std::vector<LayerColorPoints> search_points;
+        for (int m : moved) {
+          keep.push_back(pose.layers[m]);
+          search_points.push_back(points[m]);  // all points: the search decides the mode
+        }
+        best = keep;
         double best_cost = std::numeric_limits<double>::infinity();
         const int steps = static_cast<int>(std::floor(range / options.rotation_step + 1e-9));
         for (int k = 0; k <= 2 * steps; ++k) {
           const double phi = (k % 2 ? 1 : -1) * ((k + 1) / 2) * options.rotation_step;  // 0, −Δ, +Δ, −2Δ, ...
-          pose.layers[l] = keep;
-          turn_layer(layer, phi, c, pose.layers[l].data());
-          const double cost = color_cost(puppet, cp, pose.layers[l].data(), scale, t, options.tau_color, level);
-          if (cost < best_cost) best_cost = cost, best = pose.layers[l];
+          double cost = 0;
+          for (std::size_t i = 0; i < moved.size(); ++i) {
+            const int m = moved[i];
+            pose.layers[m] = keep[i];
+            turn_layer(puppet.layers[m], phi, c, pose.layers[m].data());
+            const ColorTarget& tm = target_of(m);
+            if (options.tau_color > 0)
+              cost += color_cost(puppet, search_points[i], pose.layers[m].data(), scale, tm, options.tau_color,
+                                 std::min(level, tm.levels() - 1));
+            if (options.tau_corrs > 0)
+              cost += correspondence_cost(puppet, m, locators[m], pose.layers[m].data(), scale, active, options.tau_corrs,
+                                          options.search_loss_px);
+          }
+          if (cost < best_cost) {
+            best_cost = cost;
+            for (std::size_t i = 0; i < moved.size(); ++i) best[i] = pose.layers[moved[i]];
+          }
         }
-        pose.layers[l] = best;
+        for (std::size_t i = 0; i < moved.size(); ++i) pose.layers[moved[i]] = best[i];
       }
       Problem problem;
       double* params = pose.layers[l].data();
       problem.add_parameter_block(params, layer.parameter_count());
       problem.add_parameter_block(&scale, 1);
-      add_color_residuals(problem, puppet, cp, params, &scale, t, options.tau_color, level);
-      add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs);
-      add_arap_residuals(problem, layer, params, options.tau_arap);
-      if (layer.parent >= 0 && !layer.joints.empty()) {
+      if (options.tau_color > 0)
+        add_color_residuals(problem, puppet, at_level(cp, level), params, &scale, t, options.tau_color, level);
+      if (options.tau_corrs > 0)
+        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, active, options.tau_corrs,
+                                     options.correspondence_loss_px);
+      if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
+      if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0) {
         double* parent_params = pose.layers[layer.parent].data();
         add_joint_residuals(problem, puppet, l, parent_params, params, options.tau_joint);
         problem.set_parameter_block_constant(parent_params);
@@ -8327,6 +8765,11 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         ++report->solves;
       }
     }
+    if (options.carry_children)
+      for (int c = 0; c < puppet.layer_count(); ++c)
+        if (puppet.layers[c].parent == l)
+          carry_child(layer, locators[l], before.data(), pose.layers[l].data(), puppet.layers[c], locators[c],
+                      pose.layers[c].data());
   }
   if (options.joint_refinement) {
     Problem problem;
@@ -8337,11 +8780,14 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
           (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
       double* params = pose.layers[l].data();
       problem.add_parameter_block(params, layer.parameter_count());
-      add_color_residuals(problem, puppet, l, locators[l], params, &scale,
-                          visible_reference_pixels(puppet, pose, l, current, locators[l]), t, options.tau_color, 0);
-      add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, corrs, options.tau_corrs);
-      add_arap_residuals(problem, layer, params, options.tau_arap);
-      if (layer.parent >= 0 && !layer.joints.empty())
+      if (options.tau_color > 0)
+        add_color_residuals(problem, puppet, l, locators[l], params, &scale,
+                            visible_reference_pixels(puppet, pose, l, current, locators[l]), t, options.tau_color, 0);
+      if (options.tau_corrs > 0)
+        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, active, options.tau_corrs,
+                                     options.correspondence_loss_px);
+      if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
+      if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0)
         add_joint_residuals(problem, puppet, l, pose.layers[layer.parent].data(), params, options.tau_joint);
     }
     problem.add_parameter_block(&scale, 1);
@@ -8369,8 +8815,483 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
 
 }  // namespace lpuppet
 // ---- end lpuppet/fit/dense_registration.hpp ----
+// ---- begin lpuppet/fit/target_frame.hpp ----
+/// @file target_frame.hpp
+/// A target frame f_i (SPEC §2): RGB and the character mask. The mask comes
+/// from the frame's alpha, from a known background colour (every pixel within
+/// 12/255 per channel of it that is connected to the image border is
+/// background, so that white eyes and buttons inside outlines stay character),
+/// or from a mask image given with the frame.
+
+
+namespace lpuppet {
+
+struct TargetFrame {
+  ImageF rgb;  ///< W by H by 3, colours in [0, 1]
+  Mask mask;   ///< W by H, the character where >= 128 (soft edges kept for the colour term)
+  int width() const { return rgb.width; }
+  int height() const { return rgb.height; }
+};
+
+/// The number of character pixels (mask >= 128).
+inline long character_pixel_count(const Mask& mask) {
+  long n = 0;
+  for (std::uint8_t v : mask.data) n += v >= 128;
+  return n;
+}
+
+/// The character mask of an RGB frame on a background colour (SPEC §2):
+/// background = the pixels within `tolerance` (per channel, colours in [0, 1])
+/// of `background` that are 4-connected to the image border; everything else
+/// is character (255).
+/// @param rgb         W by H by 3
+/// @param background  the background colour, [0, 1] per channel
+inline Mask mask_from_background(const ImageF& rgb, const std::array<float, 3>& background,
+                                 double tolerance = 12.0 / 255.0) {
+  const int W = rgb.width, H = rgb.height;
+  Mask mask(W, H, 1, 255);
+  if (W <= 0 || H <= 0) return mask;
+  const float tol = static_cast<float>(tolerance) + 1e-6f;
+  auto near_bg = [&](int x, int y) {
+    const float* p = rgb.pixel(x, y);
+    for (int c = 0; c < 3; ++c)
+      if (std::fabs(p[c] - background[c]) > tol) return false;
+    return true;
+  };
+  std::vector<int> stack;
+  auto push = [&](int x, int y) {
+    if (mask(x, y) == 255 && near_bg(x, y)) {
+      mask(x, y) = 0;
+      stack.push_back(y * W + x);
+    }
+  };
+  for (int x = 0; x < W; ++x) push(x, 0), push(x, H - 1);
+  for (int y = 0; y < H; ++y) push(0, y), push(W - 1, y);
+  while (!stack.empty()) {
+    const int i = stack.back();
+    stack.pop_back();
+    const int x = i % W, y = i / W;
+    if (x > 0) push(x - 1, y);
+    if (x + 1 < W) push(x + 1, y);
+    if (y > 0) push(x, y - 1);
+    if (y + 1 < H) push(x, y + 1);
+  }
+  return mask;
+}
+
+/// Checks a frame before it is fitted: sizes agree, and it shows a character.
+/// @param file  named in the error
+inline void check_target_frame(const TargetFrame& f, const std::string& file) {
+  if (f.rgb.empty() || f.rgb.channels != 3) throw Error(file, "the frame has no RGB pixels");
+  if (f.mask.width != f.rgb.width || f.mask.height != f.rgb.height || f.mask.channels != 1)
+    throw Error(file, "the mask is " + std::to_string(f.mask.width) + "x" + std::to_string(f.mask.height) +
+                          ", the frame " + std::to_string(f.rgb.width) + "x" + std::to_string(f.rgb.height));
+  if (character_pixel_count(f.mask) == 0) throw Error(file, "empty frame: no character pixels");
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/fit/target_frame.hpp ----
+
+namespace lpuppet {
+
+/// Every parameter of SPEC §2, with its default.
+struct CaptureOptions {
+  int max_iterations = 12;            ///< SPEC §2: it = 1..12
+  double convergence_px = 0.05;       ///< stop when no vertex moved more than this in an iteration
+  double tau_color_per_iteration = 3; ///< τ_color = 3·it (SPEC §2.2)
+  /// Coarse-to-fine levels of the first iteration (1 + blurred copies, σ = 2^k);
+  /// later iterations start near the answer and use `refine_levels`.
+  int levels = 4;
+  int refine_levels = 1;
+  /// [choice] Search layer rotations (DenseRegistrationOptions) in every
+  /// iteration, not only the first: a limb that the first pass put in the
+  /// wrong place can still jump to the right one once the others are fitted.
+  bool search_every_iteration = false;
+  /// The first iteration searches layer rotations (DenseRegistrationOptions);
+  /// later ones start from the previous iteration's pose and do not.
+  DenseRegistrationOptions dense;
+  ImageMatchOptions matching;
+  LayerSegmentationOptions segmentation;
+  SoftMaskOptions soft_masks;
+  /// Correspondences whose confidence ω(q, corr q)/max ω is below this are dropped [choice].
+  double min_match_confidence = 0.05;
+  /// [choice] Sparse correspondences and soft masks are computed again in each
+  /// iteration until one moves no vertex more than this, then held: a re-vote
+  /// or a segmentation that flips a few matches or border pixels moves the pose
+  /// by a few tenths of a pixel forever, and the loop would never meet convergence_px.
+  double rematch_until_px = 1.0;
+  /// [choice] robust loss on the correspondence term: Cauchy with this scale
+  /// in px (0: plain squares as SPEC §2.2 writes E_corrs). A wrong match then
+  /// pulls with a bounded force instead of one that grows with its error; a fit
+  /// that this leaves doubtful is retried with plain squares.
+  double correspondence_loss_px = 5;
+  /// [choice] Below this confidence the fit is tried again (capture_pose); 0: never.
+  double retry_below_confidence = 0.75;
+  /// [choice] When the puppet at the start pose overlaps the frame's character
+  /// by less than this IoU, the root is first moved so that the centroids
+  /// agree (the character may be anywhere in a frame of another size).
+  double recentre_below_iou = 0.3;
+
+  // Ablations (the paper's Figure 8) and the one-pass variant.
+  bool use_correspondences = true;
+  bool use_color = true;
+  bool use_arap = true;
+  bool use_joints = true;
+  bool use_soft_masks = true;  ///< false: every layer is registered to the whole character mask
+  int threads = 1;             ///< for the solver and the matching (results do not depend on it)
+};
+
+/// What the progress callback is told after each iteration.
+struct CaptureProgress {
+  int iteration = 0;     ///< 1-based
+  int max_iterations = 0;
+  double energy = 0;     ///< E(Θ) at the end of the iteration
+  double moved_px = 0;   ///< largest vertex motion of the iteration
+  double seconds = 0;    ///< since the start of the capture
+};
+
+/// Called after every iteration; return false to cancel (the result so far is returned, `cancelled` set).
+using CaptureCallback = std::function<bool(const CaptureProgress&)>;
+
+/// The terms of E(Θ) (SPEC §2.2) at the fitted pose, each the mean over its
+/// elements summed over layers, and the weighted total.
+struct EnergyTerms {
+  double corrs = 0, color = 0, joint = 0, arap = 0;
+  double tau_corrs = 1, tau_color = 1, tau_joint = 1, tau_arap = 1;
+  double total() const { return tau_corrs * corrs + tau_color * color + tau_joint * joint + tau_arap * arap; }
+};
+
+struct CaptureResult {
+  Pose pose;                  ///< the fitted pose (handle parameters and the global scale)
+  LabelImage labels;          ///< W by H: the layer of each character pixel (hard segmentation), −1 background
+  std::vector<Mask> soft_masks;  ///< per layer, W by H: A_l of the last iteration
+  /// W by H by 2: per character pixel the reference point on its labelled
+  /// layer (P⁻¹ through the layer's posed mesh, margin included), NaN where
+  /// the layer's mesh does not reach.
+  ImageF correspondence;
+  Rendering rendering;        ///< the puppet at the fitted pose, frame size
+  std::vector<Correspondence> matches;  ///< the sparse correspondences of the last iteration
+  EnergyTerms energy;
+  /// In [0, 1]: the mean colour confidence c_{L(p)}(p) over the character
+  /// times the overlap (IoU) of the fitted puppet with the character. Low
+  /// when the fit is doubtful (for instance a frame of another character).
+  double confidence = 0;
+  double color_agreement = 0, overlap = 0;  ///< its two factors
+  int iterations = 0;
+  bool converged = false;
+  bool cancelled = false;
+  double seconds = 0;
+};
+
+namespace detail {
+namespace capture {
+
+/// Largest distance any posed vertex (global scale applied) moved between two poses.
+inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b) {
+  const std::vector<Eigen::MatrixX2d> va = posed_vertices(puppet, a), vb = posed_vertices(puppet, b);
+  double m = 0;
+  for (std::size_t l = 0; l < va.size(); ++l)
+    if (va[l].rows() > 0) m = std::max(m, (va[l] - vb[l]).rowwise().norm().maxCoeff());
+  return m;
+}
+
+inline double mask_iou(const Mask& a, const Mask& b) {
+  long inter = 0, uni = 0;
+  for (std::size_t i = 0; i < a.data.size() && i < b.data.size(); ++i) {
+    const bool x = a.data[i] >= 128, y = b.data[i] >= 128;
+    inter += x && y;
+    uni += x || y;
+  }
+  return uni > 0 ? double(inter) / double(uni) : 0.0;
+}
+
+inline Vec2d mask_centroid(const Mask& m) {
+  Vec2d s = Vec2d::Zero();
+  double n = 0;
+  for (int y = 0; y < m.height; ++y)
+    for (int x = 0; x < m.width; ++x)
+      if (m(x, y) >= 128) s += Vec2d(x, y), n += 1;
+  return n > 0 ? Vec2d(s / n) : Vec2d::Zero();
+}
+
+/// Sparse matches → correspondences of the energy (layer of the reference keypoint, weight ω).
+inline std::vector<Correspondence> to_correspondences(const ImageMatch& m, const LabelImage& ref_layers,
+                                                      double min_confidence) {
+  std::vector<Correspondence> out;
+  for (std::size_t q = 0; q < m.ref.size(); ++q) {
+    const int p = m.result.corr[q];
+    if (p < 0 || m.result.confidence[q] < min_confidence) continue;
+    const Vec2d r = m.ref[q].pos;
+    const int x = static_cast<int>(std::lround(r.x())), y = static_cast<int>(std::lround(r.y()));
+    if (!ref_layers.contains(x, y) || ref_layers(x, y) < 0) continue;
+    out.push_back({ref_layers(x, y), r, m.tgt[static_cast<std::size_t>(p)].pos, m.result.confidence[q]});
+  }
+  return out;
+}
+
+}  // namespace capture
+}  // namespace detail
+
+/// The energy terms of SPEC §2.2 at a pose.
+/// @param layer_targets  per layer the target of its colour term (null or empty: `target`)
+inline EnergyTerms energy_terms(const Puppet& puppet, const Pose& pose, const ColorTarget& target,
+                                const std::vector<Correspondence>& corrs,
+                                const std::vector<const ColorTarget*>& layer_targets = {}) {
+  EnergyTerms e;
+  const Rendering r = render(puppet, pose, RenderOptions{target.width(), target.height()});
+  e.corrs = correspondence_energy(puppet, pose, corrs);
+  for (int l = 0; l < puppet.layer_count(); ++l) {
+    const Layer& layer = puppet.layers[l];
+    const MeshLocator loc(layer.mesh);
+    const ColorTarget& t =
+        (static_cast<int>(layer_targets.size()) > l && layer_targets[l]) ? *layer_targets[l] : target;
+    e.color += color_energy(puppet, pose, l, visible_reference_pixels(puppet, pose, l, r, loc), t, 0);
+    if (layer.parent >= 0) e.joint += joint_energy(puppet, pose, l);
+    if (layer.handle_count() > 1) {
+      Eigen::Matrix<double, Eigen::Dynamic, 2> V;
+      skin_vertices<double>(layer, pose.layers[l].data(), V);
+      e.arap += arap_energy(layer, V);
+    }
+  }
+  return e;
+}
+
+/// Per target pixel labelled l, its reference point on layer l (P⁻¹ through
+/// the posed mesh of l, which covers the layer's transparent margin too).
+/// @return W by H by 2, NaN where the labelled layer's mesh does not reach
+inline ImageF labelled_correspondence(const Puppet& puppet, const Pose& pose, const LabelImage& labels) {
+  const int W = labels.width, H = labels.height;
+  ImageF out(W, H, 2, std::numeric_limits<float>::quiet_NaN());
+  const std::vector<Eigen::MatrixX2d> posed = posed_vertices(puppet, pose);
+  for (int l = 0; l < puppet.layer_count(); ++l)
+    detail::segment::for_each_covered_pixel(puppet.layers[l], posed[l], W, H, [&](int x, int y, double rx, double ry) {
+      if (labels(x, y) != l) return;
+      out(x, y, 0) = static_cast<float>(rx);
+      out(x, y, 1) = static_cast<float>(ry);
+    });
+  return out;
+}
+
+namespace detail {
+namespace capture {
+inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
+                                  const CaptureOptions& options, const CaptureCallback& progress);
+}  // namespace capture
+}  // namespace detail
+
+/// Fits the puppet, from `start`, to one frame (SPEC §2).
+/// [choice] A fit whose confidence is below options.retry_below_confidence is
+/// tried again with plain squares on the correspondences and, if it did not
+/// start there, from the reference pose; the most confident fit is returned.
+/// @param puppet    a built puppet
+/// @param start     the starting pose Θ_0 (the reference, or the fit of the frame this one follows)
+/// @param frame     the target: RGB and the character mask (any size)
+/// @param progress  optional; called after each iteration, returns false to cancel
+inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
+                                  const CaptureOptions& options = {}, const CaptureCallback& progress = {}) {
+  const auto t0 = std::chrono::steady_clock::now();
+  CaptureResult best = detail::capture::capture_once(puppet, start, frame, options, progress);
+  if (best.cancelled || !(best.confidence < options.retry_below_confidence)) return best;
+  std::vector<std::pair<Pose, CaptureOptions>> tries;
+  CaptureOptions plain = options;
+  plain.correspondence_loss_px = 0;
+  if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);
+  const Pose reference = Pose::reference(puppet);
+  bool at_reference = true;
+  for (std::size_t l = 0; l < start.layers.size(); ++l)
+    at_reference = at_reference && start.layers[l].isZero() && start.scale == 1.0;
+  if (!at_reference) tries.emplace_back(reference, options), tries.emplace_back(reference, plain);
+  for (const auto& [s, o] : tries) {
+    CaptureResult r = detail::capture::capture_once(puppet, s, frame, o, progress);
+    if (r.cancelled) break;
+    if (r.confidence > best.confidence) best = std::move(r);
+    if (!(best.confidence < options.retry_below_confidence)) break;
+  }
+  best.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return best;
+}
+
+namespace detail {
+namespace capture {
+inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
+                                  const CaptureOptions& options, const CaptureCallback& progress) {
+  using namespace detail::capture;
+  const auto t0 = std::chrono::steady_clock::now();
+  auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
+  check_target_frame(frame, "");
+  if (!start.fits(puppet)) throw Error("", "the start pose does not fit the puppet");
+  const int W = frame.width(), H = frame.height(), L = puppet.layer_count();
+  const RenderOptions at_frame{W, H};
+
+  CaptureResult out;
+  Pose pose = start;
+  // The character may be anywhere in the frame: recentre a start that misses it.
+  {
+    const Rendering r0 = render(puppet, pose, at_frame);
+    if (mask_iou(r0.alpha, frame.mask) < options.recentre_below_iou && character_pixel_count(r0.alpha) > 0) {
+      const Vec2d d = mask_centroid(frame.mask) - mask_centroid(r0.alpha);
+      // Moving the root moves everything attached to it: every layer follows by the same offset.
+      for (int l = 0; l < L; ++l)
+        for (int i = 0; i < puppet.layers[l].handle_count(); ++i) {
+          pose.layers[l][3 * i + 1] += d.x() / pose.scale;
+          pose.layers[l][3 * i + 2] += d.y() / pose.scale;
+        }
+    }
+  }
+
+  const Rendering reference = composite_reference(puppet);
+  const ColorTarget whole = make_color_target(frame.rgb, frame.mask, std::max(options.levels, options.refine_levels));
+  std::vector<ColorTarget> per_layer;
+  std::vector<const ColorTarget*> layer_targets;
+  std::vector<Mask> soft;
+  std::vector<Correspondence> corrs;
+  LayerSegmentation seg;
+  DenseRegistrationOptions dense = options.dense;
+  dense.solver.num_threads = options.threads;
+  dense.tau_corrs = options.use_correspondences ? options.dense.tau_corrs : 0.0;
+  dense.tau_joint = options.use_joints ? options.dense.tau_joint : 0.0;
+  dense.tau_arap = options.use_arap ? options.dense.tau_arap : 0.0;
+  dense.correspondence_loss_px = options.correspondence_loss_px;
+  ImageMatchOptions matching = options.matching;
+  matching.match.threads = options.threads;
+
+  bool rematch = true;
+  for (int it = 1; it <= std::max(1, options.max_iterations); ++it) {
+    // §2.1 sparse correspondence; per layer inside the soft masks from the second iteration.
+    if (options.use_correspondences && rematch) {
+      // [choice] The first iteration has no soft masks yet: every layer is
+      // matched within the whole character, still voting per layer.
+      const std::vector<Mask> whole_masks(static_cast<std::size_t>(L), frame.mask);
+      const ImageMatch m = match_images(reference.color, reference.alpha, frame.rgb, frame.mask, matching,
+                                        &reference.layer, soft.empty() ? &whole_masks : &soft);
+      corrs = to_correspondences(m, reference.layer, options.min_match_confidence);
+    }
+    // §2.2 dense registration.
+    dense.tau_color = options.use_color ? options.tau_color_per_iteration * it : 0.0;
+    if (it > 1) {
+      dense.coarsest_level = std::max(0, options.refine_levels - 1);
+      if (!options.search_every_iteration) dense.rotation_range = dense.root_rotation_range = 0;
+    }
+    const Pose before = pose;
+    pose = register_dense(puppet, pose, whole, corrs, dense, layer_targets);
+    // §2.3 hard segmentation, §2.4 soft masks.
+    seg = segment_layers(puppet, pose, frame.rgb, frame.mask, options.segmentation);
+    if (rematch || soft.empty()) {
+      const SoftMasks sm = soft_masks(puppet, pose, frame.rgb, frame.mask, seg, options.soft_masks);
+      soft = sm.masks;
+    }
+    if (options.use_soft_masks && (rematch || per_layer.empty())) {
+      per_layer.clear();
+      per_layer.reserve(static_cast<std::size_t>(L));
+      for (int l = 0; l < L; ++l)
+        per_layer.push_back(make_color_target(frame.rgb, soft[static_cast<std::size_t>(l)], options.refine_levels));
+      layer_targets.clear();
+      for (const ColorTarget& t : per_layer) layer_targets.push_back(&t);
+    }
+    out.iterations = it;
+    const double moved = max_vertex_motion(puppet, before, pose);
+    CaptureProgress pr;
+    pr.iteration = it;
+    pr.max_iterations = std::max(1, options.max_iterations);
+    pr.moved_px = moved;
+    pr.seconds = elapsed();
+    if (progress) {
+      EnergyTerms e = energy_terms(puppet, pose, whole, corrs, layer_targets);
+      e.tau_color = dense.tau_color, e.tau_corrs = dense.tau_corrs, e.tau_joint = dense.tau_joint,
+      e.tau_arap = dense.tau_arap;
+      pr.energy = e.total();
+      if (!progress(pr)) {
+        out.cancelled = true;
+        break;
+      }
+    }
+    if (moved < options.rematch_until_px) rematch = false;
+    if (moved < options.convergence_px) {
+      out.converged = true;
+      break;
+    }
+  }
+
+  out.pose = pose;
+  out.rendering = render(puppet, pose, at_frame);
+  out.labels = seg.labels;
+  out.soft_masks = soft;
+  out.matches = corrs;
+  out.correspondence = labelled_correspondence(puppet, pose, seg.labels);
+  out.energy = energy_terms(puppet, pose, whole, corrs, layer_targets);
+  out.energy.tau_color = dense.tau_color, out.energy.tau_corrs = dense.tau_corrs;
+  out.energy.tau_joint = dense.tau_joint, out.energy.tau_arap = dense.tau_arap;
+  // Confidence: colour agreement of the labelled layers × overlap.
+  double agree = 0;
+  long n = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      if (frame.mask(x, y) < 128) continue;
+      const int l = seg.labels(x, y);
+      agree += l >= 0 ? seg.confidence[static_cast<std::size_t>(l)](x, y) : 0.0;
+      ++n;
+    }
+  out.color_agreement = n > 0 ? agree / double(n) : 0.0;
+  out.overlap = mask_iou(out.rendering.alpha, frame.mask);
+  out.confidence = std::clamp(out.color_agreement * out.overlap, 0.0, 1.0);
+  out.seconds = elapsed();
+  return out;
+}
+}  // namespace capture
+}  // namespace detail
+
+}  // namespace lpuppet
+// ---- end lpuppet/fit/capture.hpp ----
+// ---- begin lpuppet/fit/texture_completion.hpp ----
+/// @file texture_completion.hpp
+/// Texture completion (paper §4.4, SPEC §2.5): target pixels that the warped
+/// puppet does not cover, labelled l, whose reference point P⁻¹(Θ, p) on layer
+/// l has never been seen, give layer l their colour. P⁻¹ reaches them through
+/// the layer's transparent margin (SPEC §1). The puppet grows as frames are fitted.
+
+
+namespace lpuppet {
+
+/// Copies the colours of a fitted frame into the never-seen texture of its
+/// labelled layers (SPEC §2.5) and marks them textured (Layer::textured).
+/// Alpha is left as it is: the fit of later frames uses the drawn shape, and
+/// save_puppet writes the completed pixels opaque.
+/// @param puppet  the puppet that was fitted (changed in place)
+/// @param fit     capture_pose's result for `frame`
+/// @return per layer, the number of reference pixels completed
+inline std::vector<long> complete_texture(Puppet& puppet, const CaptureResult& fit, const TargetFrame& frame) {
+  const int W = frame.width(), H = frame.height();
+  std::vector<long> added(puppet.layers.size(), 0);
+  if (fit.labels.width != W || fit.labels.height != H || !fit.pose.fits(puppet)) return added;
+  const std::vector<Eigen::MatrixX2d> posed = posed_vertices(puppet, fit.pose);
+  for (int l = 0; l < puppet.layer_count(); ++l) {
+    Layer& layer = puppet.layers[l];
+    if (layer.textured.empty()) continue;
+    detail::segment::for_each_covered_pixel(layer, posed[l], W, H, [&](int x, int y, double rx, double ry) {
+      if (frame.mask(x, y) < 128 || fit.labels(x, y) != l) return;
+      if (fit.rendering.alpha.contains(x, y) && fit.rendering.alpha(x, y) >= 128) return;  // covered by the puppet
+      const int ix = static_cast<int>(std::lround(rx)), iy = static_cast<int>(std::lround(ry));
+      if (!layer.textured.contains(ix, iy) || layer.textured(ix, iy) != 0) return;  // seen before
+      const float* c = frame.rgb.pixel(x, y);
+      float* t = layer.texture.pixel(ix, iy);
+      t[0] = c[0], t[1] = c[1], t[2] = c[2];
+      layer.textured(ix, iy) = 255;
+      ++added[l];
+    });
+  }
+  return added;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/fit/texture_completion.hpp ----
 
 // io: puppet folders, images, poses (SPEC §6, §7)
+// ---- begin lpuppet/io/frame_io.hpp ----
+/// @file frame_io.hpp
+/// Reading a target frame (SPEC §6): an RGBA PNG (alpha = character), RGB on
+/// a background colour, or RGB with a mask image of the same size.
+#include <optional>
+
 // ---- begin lpuppet/io/image_io.hpp ----
 /// @file image_io.hpp
 /// Images to and from files: PNG (or anything OpenCV decodes) as RGB floats in
@@ -8848,6 +9769,42 @@ inline ImageF read_pfm(const std::string& path) {
 
 }  // namespace lpuppet
 // ---- end lpuppet/io/image_io.hpp ----
+
+namespace lpuppet {
+
+/// How a frame's character mask is found.
+struct FrameSource {
+  /// RGB on this background colour ([0, 1] per channel); unset: the file's alpha.
+  std::optional<std::array<float, 3>> background;
+  /// A mask image given with the frame ("" for none): its alpha if it has one, else grey >= 128.
+  std::string mask_path;
+  double background_tolerance = 12.0 / 255.0;  ///< SPEC §2: within 12/255 per channel
+};
+
+/// Reads a frame and its character mask; throws Error naming the file on a
+/// frame that cannot be read, a mask of another size, or an empty frame.
+inline TargetFrame read_frame(const std::string& path, const FrameSource& source = {}) {
+  TargetFrame f;
+  Mask alpha;
+  read_rgba(path, f.rgb, alpha);
+  if (!source.mask_path.empty()) {
+    f.mask = read_mask(source.mask_path);
+    if (f.mask.width != f.rgb.width || f.mask.height != f.rgb.height)
+      throw Error(source.mask_path, "the mask is " + std::to_string(f.mask.width) + "x" +
+                                        std::to_string(f.mask.height) + ", its frame " + path + " is " +
+                                        std::to_string(f.rgb.width) + "x" + std::to_string(f.rgb.height));
+    if (character_pixel_count(f.mask) == 0) throw Error(source.mask_path, "empty mask: no character pixels");
+  } else if (source.background) {
+    f.mask = mask_from_background(f.rgb, *source.background, source.background_tolerance);
+  } else {
+    f.mask = std::move(alpha);
+  }
+  check_target_frame(f, path);
+  return f;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/io/frame_io.hpp ----
 // ---- begin lpuppet/io/pose_io.hpp ----
 /// @file pose_io.hpp
 /// Poses as JSON (SPEC §7): one pose is {"scale": s, "layers": {"torso":

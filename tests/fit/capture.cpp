@@ -1,0 +1,258 @@
+// capture_pose (SPEC §2) end to end against ground truth on generated
+// characters: pose error of the visible reference pixels, label IoU, the
+// confidence, progress and cancelling, determinism, the global scale, frames
+// of another size, and bad input.
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <lpuppet/fit/capture.hpp>
+#include <lpuppet/synth/characters.hpp>
+#include <lpuppet/synth/ground_truth.hpp>
+#include <lpuppet/synth/posing.hpp>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "../support/fit_truth.hpp"
+#include "../synth/cache.hpp"
+
+using namespace lpuppet;
+
+namespace {
+
+constexpr std::uint64_t kSeed = 7;  // the articulated character most cases fit
+
+/// Mild poses: limbs ±30°, body ±10°, ±10 px, no scale.
+PoseRanges mild() {
+  PoseRanges r;
+  r.limb = 30.0 * 3.14159265358979 / 180;
+  r.body_rotation = 10.0 * 3.14159265358979 / 180;
+  r.translation = 10;
+  r.scale_min = r.scale_max = 1.0;
+  return r;
+}
+
+/// One mild pose of the character's truth, from a seed.
+Pose mild_pose(const Puppet& truth, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  return random_pose(truth, rng, mild());
+}
+
+}  // namespace
+
+// The end-to-end aim of issue 6: mean error <= 1.5 px on a generated
+// articulated character, limbs within ±90° of the reference. (Before the
+// robust loss on matches, the joint check of a limb's matches and the retry
+// of doubtful fits: 3.35 px, IoU 0.862; after: 1.13 px, IoU 0.903.)
+TEST_CASE("capture_pose: an articulated character at random poses (limbs within ±90°) from the reference") {
+  const GeneratedCharacter& gc = test::character(CharacterKind::articulated, kSeed);
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  const std::vector<Pose> poses = random_sequence(gc.truth, 31, 3);
+  double error_sum = 0, iou_sum = 0;
+  int iou_n = 0;
+  for (std::size_t i = 0; i < poses.size(); ++i) {
+    const TruthFrame f = render_truth(gc.truth, poses[i], &puppet);
+    const CaptureResult r = capture_pose(puppet, Pose::reference(puppet), test::target_of(f));
+    const test::PixelError start = test::visible_error(puppet, Pose::reference(puppet), f);
+    const test::PixelError e = test::visible_error(puppet, r.pose, f);
+    std::string ious;
+    for (const test::LayerIoU& u : test::label_iou(r.labels, f.labels, puppet.layer_count())) {
+      ious += " " + puppet.layers[u.layer].name + "=" + std::to_string(u.iou).substr(0, 5) + "(" +
+              std::to_string(u.truth_pixels) + ")";
+      if (u.truth_pixels >= 200) iou_sum += u.iou, ++iou_n;
+    }
+    MESSAGE("frame " << i << ": start " << start.mean << " px, fitted " << e.mean << " px (max " << e.max << ", "
+                     << e.count << " px), " << r.iterations << " iterations" << std::string(r.converged ? " (converged)" : "")
+                     << ", confidence " << r.confidence << ", " << r.seconds << " s; IoU" << ious);
+    CHECK(test::finite_pose(r.pose));
+    CHECK(r.iterations >= 1);
+    CHECK(r.iterations <= CaptureOptions{}.max_iterations);
+    CHECK(!r.cancelled);
+    // The outputs have the frame's size and one soft mask per layer.
+    CHECK(r.labels.width == f.rgb.width);
+    CHECK(r.labels.height == f.rgb.height);
+    CHECK(r.correspondence.channels == 2);
+    CHECK(r.correspondence.width == f.rgb.width);
+    CHECK(r.rendering.alpha.width == f.rgb.width);
+    CHECK(r.soft_masks.size() == puppet.layers.size());
+    CHECK(r.confidence >= 0.0);
+    CHECK(r.confidence <= 1.0);
+    CHECK(std::isfinite(r.energy.total()));
+    error_sum += e.mean;
+  }
+  const double mean_error = error_sum / double(poses.size());
+  const double mean_iou = iou_sum / std::max(1, iou_n);
+  MESSAGE("mean error over " << poses.size() << " frames: " << mean_error << " px; mean label IoU over " << iou_n
+                             << " layers of >= 200 px: " << mean_iou);
+  CHECK(mean_error <= 1.5);
+  CHECK(mean_iou >= 0.9);
+}
+
+TEST_CASE("capture_pose: the labelled correspondence sends each labelled pixel to its reference point") {
+  // At the true pose of a rigid character the puppet's own P⁻¹ is exact: the
+  // correspondence of a labelled pixel agrees with the truth's reference point.
+  const GeneratedCharacter& gc = test::character(CharacterKind::articulated, kSeed);
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  const Pose pose = mild_pose(gc.truth, 5);
+  const TruthFrame f = render_truth(gc.truth, pose, &puppet);
+  const ImageF corr = labelled_correspondence(puppet, pose, f.labels);
+  long n = 0, far = 0, background_set = 0;
+  for (int y = 0; y < f.labels.height; ++y)
+    for (int x = 0; x < f.labels.width; ++x) {
+      if (f.labels(x, y) < 0) {
+        background_set += !std::isnan(corr(x, y, 0)) || !std::isnan(corr(x, y, 1));
+        continue;
+      }
+      if (std::isnan(corr(x, y, 0)) || std::isnan(f.reference(x, y, 0))) continue;
+      ++n;
+      far += std::hypot(corr(x, y, 0) - f.reference(x, y, 0), corr(x, y, 1) - f.reference(x, y, 1)) > 1e-3;
+    }
+  CHECK(corr.width == f.labels.width);
+  CHECK(corr.height == f.labels.height);
+  CHECK(corr.channels == 2);
+  CHECK(background_set == 0);  // NaN off the character
+  CHECK(n > 5000);
+  CHECK(far == 0);
+}
+
+TEST_CASE("capture_pose: confidence is higher for a frame of the puppet's own character than of another") {
+  const GeneratedCharacter& gc = test::character(CharacterKind::articulated, kSeed);
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  const TruthFrame own = render_truth(gc.truth, mild_pose(gc.truth, 11));
+  const GeneratedCharacter& other = test::character(CharacterKind::deformable, 3);
+  const TruthFrame foreign = render_truth(other.truth, mild_pose(other.truth, 11));
+  CaptureOptions options;
+  options.max_iterations = 4;
+  const CaptureResult a = capture_pose(puppet, Pose::reference(puppet), test::target_of(own), options);
+  const CaptureResult b = capture_pose(puppet, Pose::reference(puppet), test::target_of(foreign), options);
+  MESSAGE("own character: confidence " << a.confidence << " (colour " << a.color_agreement << " x overlap "
+                                       << a.overlap << "); another (deformable) character: " << b.confidence
+                                       << " (colour " << b.color_agreement << " x overlap " << b.overlap << ")");
+  CHECK(a.confidence >= 0.7);
+  CHECK(a.confidence > b.confidence);
+  CHECK(b.confidence >= 0.0);
+  CHECK(a.confidence <= 1.0);
+  CHECK(a.confidence == doctest::Approx(a.color_agreement * a.overlap));
+}
+
+TEST_CASE("capture_pose: the progress callback, once per iteration, and cancelling") {
+  const GeneratedCharacter& gc = test::character(CharacterKind::articulated, kSeed);
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  const TargetFrame frame = test::target_of(render_truth(gc.truth, mild_pose(gc.truth, 13)));
+  CaptureOptions options;
+  options.max_iterations = 5;
+
+  SUBCASE("called after every iteration, numbered 1, 2, ...") {
+    std::vector<CaptureProgress> calls;
+    const CaptureResult r = capture_pose(puppet, Pose::reference(puppet), frame, options, [&](const CaptureProgress& p) {
+      calls.push_back(p);
+      return true;
+    });
+    MESSAGE(r.iterations << " iterations" << std::string(r.converged ? " (converged)" : "") << ", last moved "
+                         << (calls.empty() ? -1.0 : calls.back().moved_px) << " px");
+    CHECK(!r.cancelled);
+    REQUIRE(calls.size() == static_cast<std::size_t>(r.iterations));
+    REQUIRE(r.iterations >= 2);
+    for (std::size_t i = 0; i < calls.size(); ++i) {
+      CHECK(calls[i].iteration == static_cast<int>(i) + 1);
+      CHECK(calls[i].max_iterations == options.max_iterations);
+      CHECK(std::isfinite(calls[i].energy));
+      CHECK(calls[i].moved_px >= 0);
+      if (i > 0) CHECK(calls[i].seconds >= calls[i - 1].seconds);
+    }
+    CHECK(r.converged == (calls.back().moved_px < options.convergence_px));
+  }
+  SUBCASE("returning false cancels after the first iteration") {
+    int n = 0;
+    const CaptureResult r = capture_pose(puppet, Pose::reference(puppet), frame, options, [&](const CaptureProgress&) {
+      ++n;
+      return false;
+    });
+    CHECK(n == 1);
+    CHECK(r.cancelled);
+    CHECK(r.iterations == 1);
+    CHECK(!r.converged);
+    // The result so far is still a whole result.
+    CHECK(test::finite_pose(r.pose));
+    CHECK(r.labels.width == frame.width());
+    CHECK(r.soft_masks.size() == puppet.layers.size());
+  }
+}
+
+TEST_CASE("capture_pose: deterministic, and independent of the number of threads") {
+  const GeneratedCharacter& gc = test::character(CharacterKind::articulated, kSeed);
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  const TargetFrame frame = test::target_of(render_truth(gc.truth, random_sequence(gc.truth, 17, 1)[0]));
+  CaptureOptions options;
+  options.max_iterations = 3;
+  const CaptureResult a = capture_pose(puppet, Pose::reference(puppet), frame, options);
+  const CaptureResult b = capture_pose(puppet, Pose::reference(puppet), frame, options);
+  options.threads = 2;
+  const CaptureResult c = capture_pose(puppet, Pose::reference(puppet), frame, options);
+  CHECK(test::same_pose(a.pose, b.pose));
+  CHECK(a.labels.data == b.labels.data);
+  CHECK(a.iterations == b.iterations);
+  CHECK(test::same_pose(a.pose, c.pose));
+  CHECK(a.labels.data == c.labels.data);
+  CHECK(a.matches.size() == c.matches.size());
+  CHECK(a.confidence == c.confidence);
+}
+
+TEST_CASE("capture_pose: the global scale of a frame drawn 10 % larger is recovered") {
+  const GeneratedCharacter& gc = test::character(CharacterKind::articulated, kSeed);
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  PoseRanges r = mild();
+  r.scale_min = r.scale_max = 1.1;
+  std::mt19937_64 rng(19);
+  const Pose truth = random_pose(gc.truth, rng, r);
+  REQUIRE(truth.scale == doctest::Approx(1.1));
+  const TruthFrame f = render_truth(gc.truth, truth, &puppet);
+  const CaptureResult fit = capture_pose(puppet, Pose::reference(puppet), test::target_of(f));
+  const test::PixelError e = test::visible_error(puppet, fit.pose, f);
+  MESSAGE("scale 1.1: fitted s = " << fit.pose.scale << ", error " << e.mean << " px (max " << e.max << ")");
+  CHECK(std::abs(fit.pose.scale - 1.1) < 0.02);
+  CHECK(e.mean <= 1.5);
+}
+
+TEST_CASE("capture_pose: a frame of another size, the character away from where it was drawn") {
+  const GeneratedCharacter& gc = test::character(CharacterKind::articulated, kSeed);
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  const TruthFrame f = render_truth(gc.truth, mild_pose(gc.truth, 23), &puppet);
+  const int W = 500, H = 500, ox = 120, oy = 40;
+  REQUIRE(f.rgb.width + ox <= W);
+  REQUIRE(f.rgb.height + oy <= H);
+  TargetFrame frame;
+  frame.rgb = ImageF(W, H, 3, 0.f);
+  frame.mask = Mask(W, H, 1, 0);
+  for (int y = 0; y < f.rgb.height; ++y)
+    for (int x = 0; x < f.rgb.width; ++x) {
+      for (int c = 0; c < 3; ++c) frame.rgb(x + ox, y + oy, c) = f.rgb(x, y, c);
+      frame.mask(x + ox, y + oy) = f.alpha(x, y);
+    }
+  const Vec2d offset(ox, oy);
+  const CaptureResult r = capture_pose(puppet, Pose::reference(puppet), frame);
+  const test::PixelError start = test::visible_error(puppet, Pose::reference(puppet), f, offset);
+  const test::PixelError e = test::visible_error(puppet, r.pose, f, offset);
+  MESSAGE("500x500 frame, offset (120, 40): start " << start.mean << " px, fitted " << e.mean << " px (max " << e.max
+                                                    << "), confidence " << r.confidence);
+  CHECK(start.mean > 100);
+  CHECK(e.mean <= 2.0);
+  CHECK(r.labels.width == W);
+  CHECK(r.labels.height == H);
+  CHECK(r.rendering.alpha.width == W);
+}
+
+TEST_CASE("capture_pose: bad input throws lpuppet::Error") {
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  TargetFrame frame;
+  frame.rgb = ImageF(puppet.width, puppet.height, 3, 0.5f);
+  frame.mask = Mask(puppet.width, puppet.height, 1, 0);
+  CHECK_THROWS_AS(capture_pose(puppet, Pose::reference(puppet), frame), Error);  // empty frame
+  frame.mask = Mask(puppet.width, puppet.height - 1, 1, 255);
+  CHECK_THROWS_AS(capture_pose(puppet, Pose::reference(puppet), frame), Error);  // mask of another size
+  frame.mask = Mask(puppet.width, puppet.height, 1, 255);
+  Pose bad = Pose::reference(puppet);
+  bad.layers.pop_back();
+  CHECK_THROWS_AS(capture_pose(puppet, bad, frame), Error);  // a pose of another puppet
+  CHECK_THROWS_AS(capture_pose(puppet, Pose::reference(puppet), TargetFrame{}), Error);
+}
