@@ -252,13 +252,25 @@ int main(int argc, char** argv) {
   const auto t0 = std::chrono::steady_clock::now();
   for (const std::string& kn : kinds) {
     const CharacterKind kind = parse_character_kind(kn);
+    std::map<int, JobResult> lpuppet_runs;  // by seed
     for (const std::string& m : methods)
       for (int s = 1; s <= seeds; ++s) {
         JobResult r;
-        if (!run_in_child(m, kind, s, frames, threads, r)) {
+        // On a character whose layers all have one handle the layered rigid
+        // model is the puppet itself: the same fit, not run twice.
+        bool rigid_already = false;
+        if (m == "layered-rigid" && lpuppet_runs.count(s)) {
+          const GeneratedCharacter gc = make_character(kind, static_cast<std::uint64_t>(s));
+          rigid_already = std::all_of(gc.puppet.layers.begin(), gc.puppet.layers.end(),
+                                      [](const Layer& l) { return l.handle_count() == 1; });
+        }
+        if (rigid_already) {
+          r = lpuppet_runs[s];
+        } else if (!run_in_child(m, kind, s, frames, threads, r)) {
           std::fprintf(stderr, "bench_accuracy: %s on %s seed %d failed\n", m.c_str(), kn.c_str(), s);
           return 1;
         }
+        if (m == "lpuppet") lpuppet_runs[s] = r;
         JobResult& acc = results[{m, kn}];
         acc.visible.insert(acc.visible.end(), r.visible.begin(), r.visible.end());
         acc.all.insert(acc.all.end(), r.all.begin(), r.all.end());
@@ -287,7 +299,8 @@ int main(int argc, char** argv) {
         "weighted) model put each opaque reference pixel; *visible*: pixels visible in the frame, *all*: hidden ones "
         "too. IoU: per layer with at least 100 true pixels. Peak memory: the largest resident set of one "
         "(method, seed) process. The floor: the puppet fitted to true correspondences of every 3rd visible pixel "
-        "(ARAP and joints, no colour), what the model itself allows.\n\n"
+        "(ARAP and joints, no colour), what the model itself allows. Where every layer of a character has one "
+        "handle, layered-rigid is the puppet itself and its row repeats lpuppet's.\n\n"
      << "| kind | method | mean | median | p95 | mean (all) | IoU | s/frame | peak MB |\n"
      << "|---|---|---:|---:|---:|---:|---:|---:|---:|\n";
   char buf[512];

@@ -242,6 +242,48 @@ TEST_CASE("capture_pose: a frame of another size, the character away from where 
   CHECK(r.rendering.alpha.width == W);
 }
 
+TEST_CASE("capture_pose: a character partly outside the frame (its lower quarter cut off)") {
+  const GeneratedCharacter& gc = test::character(CharacterKind::articulated, kSeed);
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  const TruthFrame f = render_truth(gc.truth, mild_pose(gc.truth, 29), &puppet);
+  // The frame keeps the rows above `cut`: everything below is off the frame.
+  int top = f.rgb.height, bottom = 0;
+  for (int y = 0; y < f.rgb.height; ++y)
+    for (int x = 0; x < f.rgb.width; ++x)
+      if (f.alpha(x, y) >= 128) top = std::min(top, y), bottom = std::max(bottom, y);
+  const int cut = bottom - (bottom - top) / 4;
+  TargetFrame frame;
+  frame.rgb = ImageF(f.rgb.width, cut, 3, 0.f);
+  frame.mask = Mask(f.rgb.width, cut, 1, 0);
+  for (int y = 0; y < cut; ++y)
+    for (int x = 0; x < f.rgb.width; ++x) {
+      for (int c = 0; c < 3; ++c) frame.rgb(x, y, c) = f.rgb(x, y, c);
+      frame.mask(x, y) = f.alpha(x, y);
+    }
+  const CaptureResult r = capture_pose(puppet, Pose::reference(puppet), frame);
+  // Error over the reference pixels that land inside the cropped frame.
+  double sum = 0;
+  long n = 0;
+  for (int l = 0; l < puppet.layer_count(); ++l) {
+    const MeshLocator loc(puppet.layers[l].mesh);
+    for (int y = 0; y < puppet.height; ++y)
+      for (int x = 0; x < puppet.width; ++x) {
+        if (f.validity(l, x, y) != TruthValidity::visible || f.location[l](x, y, 1) > cut - 1) continue;
+        const Vec2d q = apply_scale<double>(r.pose.scale, puppet.centroid,
+                                            skin_point<double>(puppet.layers[l], r.pose.layers[l].data(),
+                                                               loc.locate(Vec2d(x, y))));
+        sum += (q - Vec2d(f.location[l](x, y, 0), f.location[l](x, y, 1))).norm();
+        ++n;
+      }
+  }
+  const double mean = sum / std::max<long>(1, n);
+  MESSAGE("frame cut at row " << cut << " of " << f.rgb.height << ": fitted " << mean << " px over " << n
+                              << " visible pixels inside, confidence " << r.confidence);
+  CHECK(n > 5000);
+  CHECK(mean <= 1.5);
+  CHECK(r.labels.height == cut);
+}
+
 TEST_CASE("capture_pose: bad input throws lpuppet::Error") {
   const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
   TargetFrame frame;
