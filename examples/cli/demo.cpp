@@ -109,7 +109,8 @@ int run_demo(int argc, char** argv) {
   const GeneratedCharacter gc = make_character(kind, static_cast<std::uint64_t>(seed));
   const std::vector<Pose> poses = random_sequence(gc.truth, static_cast<std::uint64_t>(seed), frames);
   write_generated(gc, poses, dir + "/character");
-  std::printf("generated a %s character (seed %ld): %d layers, %d frames\n", to_string(kind), seed,
+  std::printf("generated %s %s character (seed %ld): %d layers, %d frames\n",
+              kind == CharacterKind::articulated ? "an" : "a", to_string(kind), seed,
               gc.puppet.layer_count(), frames);
 
   // From here on the puppet is a user's: loaded and validated from its folder.

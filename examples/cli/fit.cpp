@@ -49,7 +49,7 @@ const char* kHelp =
     "  --threads N           threads (default 1; results do not depend on it)\n"
     "  --seed N              seed of the random sampling (default 0)\n"
     "  --no-texture          skip texture completion\n"
-    "  --quiet               no progress on stderr\n";
+    "  --quiet               no progress on stderr, no summary line\n";
 
 std::array<float, 3> parse_colour(const std::string& s) {
   std::array<float, 3> c{};
@@ -175,7 +175,7 @@ int run_fit(int argc, char** argv) {
     previous = r.pose;
     previous_name = name;
   }
-  std::printf("%s: fitted %d frame%s\n", out.c_str(), N, N == 1 ? "" : "s");
+  if (!quiet) std::printf("%s: fitted %d frame%s\n", out.c_str(), N, N == 1 ? "" : "s");
   return 0;
 }
 
