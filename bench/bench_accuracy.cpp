@@ -7,7 +7,8 @@
 //                  [--out FILE.md] [--threads N]
 //
 // Methods: lpuppet, single-layer-3, single-layer-6, layered-rigid, floor,
-// no-corrs, no-color, no-arap, no-joints, one-pass. Frames: random poses of
+// no-corrs, no-color, no-arap, no-joints, one-pass (default: lpuppet,
+// layered-rigid, floor; the single-layer models take ~25 s a frame). Frames: random poses of
 // the generator (limbs uniformly within ±90°, body ±15°, scale 0.9–1.1), each
 // fitted from the previous frame's fit, as `lpuppet fit` does.
 #include <lpuppet/fit/baselines.hpp>
@@ -232,7 +233,8 @@ double quantile(std::vector<float> v, double q) {
 
 int main(int argc, char** argv) {
   std::vector<std::string> kinds = {"articulated", "deformable", "mixed", "occlusion", "low-texture"};
-  std::vector<std::string> methods = {"lpuppet", "single-layer-3", "single-layer-6", "layered-rigid", "floor"};
+  // The baselines on a grid and the ablations take much longer: ask for them with --methods.
+  std::vector<std::string> methods = {"lpuppet", "layered-rigid", "floor"};
   int seeds = 5, frames = 6, threads = 1;
   std::string out_path = "bench/results/accuracy.md";
   for (int i = 1; i + 1 < argc; i += 2) {
