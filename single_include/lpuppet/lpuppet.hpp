@@ -8950,7 +8950,9 @@ struct CaptureProgress {
   double seconds = 0;    ///< since the start of the capture
 };
 
-/// Called after every iteration; return false to cancel (the result so far is returned, `cancelled` set).
+/// Called after every iteration; return false to cancel (the result so far is
+/// returned, `cancelled` set). A retried fit (CaptureOptions::retry_below_confidence)
+/// reports its iterations again from 1.
 using CaptureCallback = std::function<bool(const CaptureProgress&)>;
 
 /// The terms of E(Θ) (SPEC §2.2) at the fitted pose, each the mean over its
