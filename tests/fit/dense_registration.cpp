@@ -9,33 +9,12 @@
 #include <lpuppet/synth/posing.hpp>
 #include <random>
 
+#include "../support/fit_truth.hpp"
+
 using namespace lpuppet;
 
 namespace {
-struct Error2 {
-  double mean = 0, max = 0;
-};
-// Where the fitted pose puts each reference pixel visible in the target, against the truth.
-Error2 visible_error(const Puppet& p, const Pose& fit, const TruthFrame& f) {
-  Error2 e;
-  long n = 0;
-  for (int l = 0; l < p.layer_count(); ++l) {
-    const Layer& layer = p.layers[l];
-    const MeshLocator loc(layer.mesh);
-    for (int y = 0; y < f.alpha.height; ++y)
-      for (int x = 0; x < f.alpha.width; ++x) {
-        if (f.validity(l, x, y) != TruthValidity::visible) continue;
-        const Vec2d q = apply_scale<double>(fit.scale, p.centroid,
-                                            skin_point<double>(layer, fit.layers[l].data(), loc.locate(Vec2d(x, y))));
-        const double d = (q - Vec2d(f.location[l](x, y, 0), f.location[l](x, y, 1))).norm();
-        e.mean += d;
-        e.max = std::max(e.max, d);
-        ++n;
-      }
-  }
-  e.mean /= std::max<long>(1, n);
-  return e;
-}
+using test::visible_error;
 
 PoseRanges up_to_30_degrees() {
   PoseRanges r;
@@ -72,10 +51,10 @@ TEST_CASE("colour + ARAP + joints recover a bent deformable character to sub-pix
     const Pose truth = random_pose(gc.truth, rng, up_to_30_degrees());
     const TruthFrame f = render_truth(gc.truth, truth, &puppet);
     const ColorTarget target = make_color_target(f.rgb, f.alpha, 4);
-    const Error2 start = visible_error(puppet, Pose::reference(puppet), f);
+    const test::PixelError start = visible_error(puppet, Pose::reference(puppet), f);
     DenseRegistrationReport rep;
     const Pose fit = register_dense(puppet, Pose::reference(puppet), target, {}, {}, {}, &rep);
-    const Error2 e = visible_error(puppet, fit, f);
+    const test::PixelError e = visible_error(puppet, fit, f);
     MESSAGE("deformable trial " << trial << ": start " << start.mean << " px, fitted " << e.mean << " px (max "
                                 << e.max << "), " << rep.seconds << " s");
     CHECK(start.mean > 3.0);  // the target is really away from the start
@@ -96,7 +75,7 @@ TEST_CASE("with correspondences, articulated and mixed characters are recovered 
       const std::vector<Correspondence> corrs = true_correspondences(puppet, f, 20, 5 + trial);
       DenseRegistrationReport rep;
       const Pose fit = register_dense(puppet, Pose::reference(puppet), target, corrs, {}, {}, &rep);
-      const Error2 e = visible_error(puppet, fit, f);
+      const test::PixelError e = visible_error(puppet, fit, f);
       MESSAGE(std::string(to_string(kind)) << " trial " << trial << ": fitted " << e.mean << " px (max " << e.max << "), "
                               << rep.seconds << " s");
       CHECK(e.mean < 0.2);
