@@ -120,6 +120,7 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
   if (method == "no-arap") o.use_arap = false;
   if (method == "no-joints") o.use_joints = false;
   if (method == "one-pass") o.max_iterations = 1;
+  if (method.rfind("iterations-", 0) == 0) o.max_iterations = std::atoi(method.c_str() + 11);
   Pose previous = Pose::reference(model.puppet);
   for (int i = 0; i < frames; ++i) {
     const TruthFrame f = render_truth(gc.truth, poses[static_cast<std::size_t>(i)], &puppet);
@@ -127,6 +128,8 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
     const auto t0 = std::chrono::steady_clock::now();
     Pose fitted;
     LabelImage labels;
+    int iterations = 0, attempts = 1;
+    double confidence = 1;
     if (method == "floor") {
       fitted = floor_fit(model.puppet, previous, f);
       labels = render(model.puppet, fitted, RenderOptions{f.alpha.width, f.alpha.height}).layer;
@@ -134,11 +137,23 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
       const CaptureResult r = capture_pose(model.puppet, previous, frame, o);
       complete_texture(model.puppet, r, frame);
       fitted = r.pose;
+      iterations = r.iterations;
+      attempts = r.attempts;
+      confidence = r.confidence;
       labels = puppet_labels(model, r.labels, r.correspondence, reference);
     }
     out.seconds.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    const std::size_t first = out.visible.size();
     add_errors(model, locators, fitted, puppet, f, out);
     add_iou(labels, f.labels, puppet.layer_count(), out);
+    if (std::getenv("BENCH_VERBOSE")) {
+      double e = 0;
+      for (std::size_t k = first; k < out.visible.size(); ++k) e += out.visible[k];
+      std::fprintf(stderr, "  %s %s seed %d frame %d: %.2f px, %d iterations, %d attempts, confidence %.2f, %.2f s\n",
+                   method.c_str(), to_string(kind), seed, i, e / std::max<std::size_t>(1, out.visible.size() - first),
+                   iterations, attempts,
+                   confidence, out.seconds.back());
+    }
     previous = fitted;
   }
   return out;

@@ -4057,6 +4057,15 @@ inline double color_pixel_energy(const ColorTarget& t, int level, const std::arr
   return m * d / 3.0 + (1.0 - m);
 }
 
+/// The opaque reference pixels of layer l (alpha >= 128), row by row.
+inline std::vector<Vec2d> opaque_pixels(const Layer& layer) {
+  std::vector<Vec2d> out;
+  for (int y = 0; y < layer.alpha.height; ++y)
+    for (int x = 0; x < layer.alpha.width; ++x)
+      if (opaque(layer.alpha, x, y)) out.push_back(Vec2d(x, y));
+  return out;
+}
+
 /// The opaque reference pixels of layer l that are visible in a rendering of
 /// the puppet at `pose` (SPEC §2.2: hidden pixels are skipped).
 inline std::vector<Vec2d> visible_reference_pixels(const Puppet& puppet, const Pose& pose, int l,
@@ -8558,6 +8567,52 @@ inline double correspondence_cost(const Puppet& puppet, int l, const MeshLocator
   return n > 0 ? tau * sum / static_cast<double>(corrs.size()) : 0.0;  // the mean over all correspondences
 }
 
+/// Character pixels of the target that the puppet at `pose`, without the
+/// layers in `without`, does not show in their colour: no other layer covers
+/// them, or the one that does differs by more than `tolerance` (mean squared
+/// difference per channel, colours in [0, 1]).
+inline Mask unexplained_pixels(const Puppet& puppet, const Pose& pose, const std::vector<int>& without,
+                               const ColorTarget& target, double tolerance = 0.01) {
+  const int W = target.width(), H = target.height();
+  std::vector<Eigen::MatrixX2d> posed = posed_vertices(puppet, pose);
+  for (int m : without) posed[static_cast<std::size_t>(m)].setConstant(-1e7);  // off every frame
+  const Rendering r = render_vertices(puppet, posed, RenderOptions{W, H});
+  Mask out(W, H, 1, 0);
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      if (!(target.mask[0](x, y) >= 0.5f)) continue;
+      bool shown = r.layer(x, y) >= 0;
+      if (shown) {
+        double d = 0;
+        for (int c = 0; c < 3; ++c) {
+          const double e = double(r.color(x, y, c)) - double(target.rgb[0](x, y, c));
+          d += e * e;
+        }
+        shown = d / 3.0 <= tolerance;
+      }
+      if (!shown) out(x, y) = 255;
+    }
+  return out;
+}
+
+/// τ times the mean, over a layer's colour points, of (1 − E_pixel) for the
+/// points that land on an unexplained pixel (unexplained_pixels): how much of
+/// what nobody else shows this placement of the layer shows.
+inline double coverage_reward(const Puppet& puppet, const LayerColorPoints& cp, const double* params, double scale,
+                              const ColorTarget& target, int level, const Mask& unexplained, double tau) {
+  if (cp.points.empty()) return 0.0;
+  const Layer& layer = puppet.layers[static_cast<std::size_t>(cp.layer)];
+  double sum = 0;
+  for (std::size_t k = 0; k < cp.points.size(); ++k) {
+    const Eigen::Vector3d v = skinned_pose<double>(cp.points[k], layer.handles, params);
+    const Vec2d q = apply_scale<double>(scale, puppet.centroid, Vec2d(v[0], v[1]));
+    const int x = static_cast<int>(std::lround(q.x())), y = static_cast<int>(std::lround(q.y()));
+    if (x < 0 || y < 0 || x >= unexplained.width || y >= unexplained.height || unexplained(x, y) < 128) continue;
+    sum += 1.0 - color_pixel_energy(target, level, cp.colours[k], q);
+  }
+  return tau * sum / static_cast<double>(cp.points.size());
+}
+
 struct DenseRegistrationOptions {
   double tau_color = 3.0;   ///< τ_color (SPEC §2.2: 3·it in iteration it)
   double tau_corrs = 1.0;   ///< τ_corrs
@@ -8575,6 +8630,9 @@ struct DenseRegistrationOptions {
   /// in the current render, is held while the layers are solved one by one,
   /// and is solved in the final joint refinement of all layers.
   bool solve_scale = true;
+  /// Start the scale from the ratio of the character's areas (see solve_scale);
+  /// false: from `start` (capture_pose does so after its first iteration).
+  bool scale_from_areas = true;
   /// Before the coarsest level, try turning the layer about its joint (the
   /// root: about its centroid) by ±k·rotation_step up to ±rotation_range and
   /// start from the best [choice: two limbs of one colour make the colour
@@ -8586,6 +8644,11 @@ struct DenseRegistrationOptions {
   double root_rotation_range = 0.52359877559829882;
   double rotation_step = 0.17453292519943295;  ///< 10°
   double search_loss_px = 5.0;
+  /// [choice] The search also rewards a placement for showing what the
+  /// layers placed so far leave unexplained (coverage_reward, this weight
+  /// times τ_color; 0: off). Colour alone lets a limb hide behind a body
+  /// part of its own colour, where its pixels match as well as anywhere.
+  double search_coverage_weight = 0.5;
   /// Carry each child along with its parent once the parent is solved (carry_child).
   bool carry_children = true;
   /// [choice] On a blurred level k the colour term uses 1 in 4^k of the layer's
@@ -8630,7 +8693,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
   Pose pose = start;
   double scale = pose.scale;
   const Rendering current = render(puppet, start, RenderOptions{target.width(), target.height()});
-  if (options.solve_scale) {
+  if (options.solve_scale && options.scale_from_areas) {
     double target_area = 0, render_area = 0;
     for (float m : target.mask[0].data) target_area += m;
     for (std::uint8_t a : current.alpha.data) render_area += a / 255.0;
@@ -8644,8 +8707,10 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
   // The colour points of every layer (visible at the start) and each layer's descendants.
   std::vector<LayerColorPoints> points(puppet.layers.size());
   std::vector<std::vector<int>> subtree(puppet.layers.size());
+  std::vector<long> opaque_count(puppet.layers.size(), 0);
   for (int l = 0; l < puppet.layer_count(); ++l) {
     points[l] = color_points(puppet, l, locators[l], visible_reference_pixels(puppet, pose, l, current, locators[l]));
+    opaque_count[l] = static_cast<long>(opaque_pixels(puppet.layers[l]).size());
     for (int a = puppet.layers[l].parent, guard = 0; a >= 0 && guard < puppet.layer_count(); a = puppet.layers[a].parent, ++guard)
       subtree[a].push_back(l);
   }
@@ -8704,11 +8769,26 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         moved.insert(moved.end(), subtree[l].begin(), subtree[l].end());
         std::vector<Eigen::VectorXd> keep, best;
         std::vector<LayerColorPoints> search_points;
+        bool hidden_at_start = false;
         for (int m : moved) {
           keep.push_back(pose.layers[m]);
-          search_points.push_back(points[m]);  // all points: the search decides the mode
+          // All visible points: the search decides the mode. [choice] A layer
+          // mostly hidden at the start (behind another in the previous
+          // frame's pose) is scored by all its opaque pixels: by its visible
+          // ones alone it would have nothing to show where it went.
+          if (2 * points[m].points.size() < static_cast<std::size_t>(opaque_count[m])) {
+            search_points.push_back(color_points(puppet, m, locators[m], opaque_pixels(puppet.layers[m])));
+            hidden_at_start = true;
+          } else {
+            search_points.push_back(points[m]);
+          }
         }
         best = keep;
+        Mask unexplained;
+        if (options.search_coverage_weight > 0 && options.tau_color > 0) {
+          pose.scale = scale;
+          unexplained = unexplained_pixels(puppet, pose, moved, target);
+        }
         double best_cost = std::numeric_limits<double>::infinity();
         const int steps = static_cast<int>(std::floor(range / options.rotation_step + 1e-9));
         for (int k = 0; k <= 2 * steps; ++k) {
@@ -8722,6 +8802,10 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
             if (options.tau_color > 0)
               cost += color_cost(puppet, search_points[i], pose.layers[m].data(), scale, tm, options.tau_color,
                                  std::min(level, tm.levels() - 1));
+            if (!unexplained.data.empty())
+              cost -= coverage_reward(puppet, search_points[i], pose.layers[m].data(), scale, tm,
+                                      std::min(level, tm.levels() - 1), unexplained,
+                                      options.search_coverage_weight * options.tau_color);
             if (options.tau_corrs > 0)
               cost += correspondence_cost(puppet, m, locators[m], pose.layers[m].data(), scale, active, options.tau_corrs,
                                           options.search_loss_px);
@@ -8732,6 +8816,12 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
           }
         }
         for (std::size_t i = 0; i < moved.size(); ++i) pose.layers[moved[i]] = best[i];
+        if (hidden_at_start && best[0] != keep[0]) {
+          // It turned out of hiding: its colour points are those visible now.
+          pose.scale = scale;
+          const Rendering now = render(puppet, pose, RenderOptions{target.width(), target.height()});
+          for (int m : moved) points[m] = color_points(puppet, m, locators[m], visible_reference_pixels(puppet, pose, m, now, locators[m]));
+        }
       }
       Problem problem;
       double* params = pose.layers[l].data();
@@ -8898,6 +8988,21 @@ namespace lpuppet {
 struct CaptureOptions {
   int max_iterations = 12;            ///< SPEC §2: it = 1..12
   double convergence_px = 0.05;       ///< stop when no vertex moved more than this in an iteration
+  /// [choice] Which vertices the convergence test (and rematch_until_px)
+  /// looks at: only those the frame shows, i.e. whose pixel the hard
+  /// segmentation gives to their own layer. A hidden limb has no colour and
+  /// few matches to hold it and creeps by a pixel an iteration without
+  /// changing a visible pixel; counting it (SPEC §2 literally: every vertex,
+  /// `false`) keeps nearly every frame at 12 iterations for no gain in
+  /// accuracy (bench_accuracy, iterations-4 against lpuppet).
+  bool converge_on_visible_vertices = true;
+  /// [choice] Once the matches and soft masks are held (rematch_until_px), an
+  /// iteration that moves no visible vertex more than this also ends the
+  /// loop (0: only convergence_px). What is left then is the drift of the
+  /// τ_color = 3·it schedule: a layer of several handles bends by about a
+  /// tenth of a pixel an iteration as colour gains weight over ARAP, and a
+  /// frame would otherwise always take 12 iterations.
+  double settled_px = 0.25;
   double tau_color_per_iteration = 3; ///< τ_color = 3·it (SPEC §2.2)
   /// Coarse-to-fine levels of the first iteration (1 + blurred copies, σ = 2^k);
   /// later iterations start near the answer and use `refine_levels`.
@@ -8927,6 +9032,9 @@ struct CaptureOptions {
   double correspondence_loss_px = 5;
   /// [choice] Below this confidence the fit is tried again (capture_pose); 0: never.
   double retry_below_confidence = 0.75;
+  /// [choice] Iterations of each retry; the retry that wins is then run on
+  /// from where it stopped (a doubtful frame costs about one fit more, not three).
+  int retry_iterations = 3;
   /// [choice] When the puppet at the start pose overlaps the frame's character
   /// by less than this IoU, the root is first moved so that the centroids
   /// agree (the character may be anywhere in a frame of another size).
@@ -8946,7 +9054,7 @@ struct CaptureProgress {
   int iteration = 0;     ///< 1-based
   int max_iterations = 0;
   double energy = 0;     ///< E(Θ) at the end of the iteration
-  double moved_px = 0;   ///< largest vertex motion of the iteration
+  double moved_px = 0;   ///< largest vertex motion of the iteration (of the visible ones: CaptureOptions)
   double seconds = 0;    ///< since the start of the capture
 };
 
@@ -8980,6 +9088,7 @@ struct CaptureResult {
   double confidence = 0;
   double color_agreement = 0, overlap = 0;  ///< its two factors
   int iterations = 0;
+  int attempts = 1;  ///< fits tried (retries of a doubtful fit included; see retry_below_confidence)
   bool converged = false;
   bool cancelled = false;
   double seconds = 0;
@@ -8988,12 +9097,22 @@ struct CaptureResult {
 namespace detail {
 namespace capture {
 
-/// Largest distance any posed vertex (global scale applied) moved between two poses.
-inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b) {
+/// Largest distance a posed vertex (global scale applied) moved between two
+/// poses. With `visible_in`, only vertices whose pixel at pose b is labelled
+/// with their own layer count (no such vertex: 0).
+inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b,
+                                const LabelImage* visible_in = nullptr) {
   const std::vector<Eigen::MatrixX2d> va = posed_vertices(puppet, a), vb = posed_vertices(puppet, b);
   double m = 0;
   for (std::size_t l = 0; l < va.size(); ++l)
-    if (va[l].rows() > 0) m = std::max(m, (va[l] - vb[l]).rowwise().norm().maxCoeff());
+    for (Eigen::Index i = 0; i < va[l].rows(); ++i) {
+      if (visible_in) {
+        const int x = static_cast<int>(std::lround(vb[l](i, 0))), y = static_cast<int>(std::lround(vb[l](i, 1)));
+        if (x < 0 || y < 0 || x >= visible_in->width || y >= visible_in->height) continue;
+        if ((*visible_in)(x, y) != static_cast<int>(l)) continue;
+      }
+      m = std::max(m, (va[l].row(i) - vb[l].row(i)).norm());
+    }
   return m;
 }
 
@@ -9077,14 +9196,17 @@ inline ImageF labelled_correspondence(const Puppet& puppet, const Pose& pose, co
 namespace detail {
 namespace capture {
 inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
-                                  const CaptureOptions& options, const CaptureCallback& progress);
+                                  const CaptureOptions& options, const CaptureCallback& progress,
+                                  int first_iteration = 1);
 }  // namespace capture
 }  // namespace detail
 
 /// Fits the puppet, from `start`, to one frame (SPEC §2).
 /// [choice] A fit whose confidence is below options.retry_below_confidence is
 /// tried again with plain squares on the correspondences and, if it did not
-/// start there, from the reference pose; the most confident fit is returned.
+/// start there, from the reference pose, each for retry_iterations; a retry
+/// more confident than the first fit is run on to max_iterations, and the most
+/// confident fit is returned.
 /// @param puppet    a built puppet
 /// @param start     the starting pose Θ_0 (the reference, or the fit of the frame this one follows)
 /// @param frame     the target: RGB and the character mask (any size)
@@ -9103,12 +9225,25 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
   for (std::size_t l = 0; l < start.layers.size(); ++l)
     at_reference = at_reference && start.layers[l].isZero() && start.scale == 1.0;
   if (!at_reference) tries.emplace_back(reference, options), tries.emplace_back(reference, plain);
+  int attempts = 1;
+  const CaptureOptions* winner = nullptr;  // options of the best retry, if one beats the first fit
   for (const auto& [s, o] : tries) {
-    CaptureResult r = detail::capture::capture_once(puppet, s, frame, o, progress);
-    if (r.cancelled) break;
-    if (r.confidence > best.confidence) best = std::move(r);
+    CaptureOptions short_run = o;
+    short_run.max_iterations = std::max(1, std::min(o.max_iterations, options.retry_iterations));
+    CaptureResult r = detail::capture::capture_once(puppet, s, frame, short_run, progress);
+    ++attempts;
+    if (r.cancelled) return r;
+    if (r.confidence > best.confidence) best = std::move(r), winner = &o;
     if (!(best.confidence < options.retry_below_confidence)) break;
   }
+  if (winner && !best.converged && best.iterations < options.max_iterations) {
+    // Run the winning retry on from its pose and iteration (matches and soft masks made afresh).
+    CaptureResult r = detail::capture::capture_once(puppet, best.pose, frame, *winner, progress, best.iterations + 1);
+    ++attempts;
+    if (r.cancelled) return r;
+    if (r.confidence >= best.confidence) best = std::move(r);
+  }
+  best.attempts = attempts;
   best.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return best;
 }
@@ -9116,7 +9251,8 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
 namespace detail {
 namespace capture {
 inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
-                                  const CaptureOptions& options, const CaptureCallback& progress) {
+                                  const CaptureOptions& options, const CaptureCallback& progress,
+                                  int first_iteration) {
   using namespace detail::capture;
   const auto t0 = std::chrono::steady_clock::now();
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
@@ -9158,7 +9294,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
   matching.match.threads = options.threads;
 
   bool rematch = true;
-  for (int it = 1; it <= std::max(1, options.max_iterations); ++it) {
+  for (int it = std::max(1, first_iteration); it <= std::max(1, options.max_iterations); ++it) {
     // §2.1 sparse correspondence; per layer inside the soft masks from the second iteration.
     if (options.use_correspondences && rematch) {
       // [choice] The first iteration has no soft masks yet: every layer is
@@ -9171,6 +9307,10 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
     // §2.2 dense registration.
     dense.tau_color = options.use_color ? options.tau_color_per_iteration * it : 0.0;
     if (it > 1) {
+      // [choice] The scale from the ratio of areas is a start for the first
+      // iteration; later ones keep the solved scale (reset each time it
+      // moved every vertex by up to a pixel and the loop never settled).
+      dense.scale_from_areas = false;
       dense.coarsest_level = std::max(0, options.refine_levels - 1);
       if (!options.search_every_iteration) dense.rotation_range = dense.root_rotation_range = 0;
     }
@@ -9191,7 +9331,8 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       for (const ColorTarget& t : per_layer) layer_targets.push_back(&t);
     }
     out.iterations = it;
-    const double moved = max_vertex_motion(puppet, before, pose);
+    const double moved =
+        max_vertex_motion(puppet, before, pose, options.converge_on_visible_vertices ? &seg.labels : nullptr);
     CaptureProgress pr;
     pr.iteration = it;
     pr.max_iterations = std::max(1, options.max_iterations);
@@ -9207,8 +9348,9 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
         break;
       }
     }
+    const bool held = !rematch;
     if (moved < options.rematch_until_px) rematch = false;
-    if (moved < options.convergence_px) {
+    if (moved < options.convergence_px || (held && moved < options.settled_px)) {
       out.converged = true;
       break;
     }

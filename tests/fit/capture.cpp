@@ -4,6 +4,7 @@
 // of another size, and bad input.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <lpuppet/fit/capture.hpp>
 #include <lpuppet/synth/characters.hpp>
@@ -133,6 +134,27 @@ TEST_CASE("capture_pose: confidence is higher for a frame of the puppet's own ch
   CHECK(b.confidence >= 0.0);
   CHECK(a.confidence <= 1.0);
   CHECK(a.confidence == doctest::Approx(a.color_agreement * a.overlap));
+  // The doubtful fit was retried (CaptureOptions::retry_below_confidence), the confident one not.
+  CHECK(a.attempts == 1);
+  CHECK(b.attempts > 1);
+}
+
+TEST_CASE("max_vertex_motion: with a label image, only the vertices the frame shows count") {
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  const Pose a = Pose::reference(puppet);
+  Pose b = a;
+  const Rendering r0 = render(puppet, a);
+  int l = 0;
+  for (int k = 0; k < puppet.layer_count(); ++k)
+    if (std::count(r0.layer.data.begin(), r0.layer.data.end(), k) > 500) l = k;  // a layer the frame shows
+  for (int i = 0; i < puppet.layers[l].handle_count(); ++i) b.layers[l][3 * i + 1] += 2.0;  // 2 px to the right
+  const Rendering r = render(puppet, b);
+  CHECK(detail::capture::max_vertex_motion(puppet, a, b) == doctest::Approx(2.0));
+  CHECK(detail::capture::max_vertex_motion(puppet, a, b, &r.layer) == doctest::Approx(2.0));
+  LabelImage hidden = r.layer;
+  for (int& v : hidden.data)
+    if (v == l) v = 0;  // another layer in front of all of it
+  CHECK(detail::capture::max_vertex_motion(puppet, a, b, &hidden) == 0.0);
 }
 
 TEST_CASE("capture_pose: the progress callback, once per iteration, and cancelling") {
@@ -160,7 +182,12 @@ TEST_CASE("capture_pose: the progress callback, once per iteration, and cancelli
       CHECK(calls[i].moved_px >= 0);
       if (i > 0) CHECK(calls[i].seconds >= calls[i - 1].seconds);
     }
-    CHECK(r.converged == (calls.back().moved_px < options.convergence_px));
+    // Converged: the last iteration moved no visible vertex more than
+    // convergence_px, or (matches held) settled_px; otherwise all iterations ran.
+    if (r.converged)
+      CHECK(calls.back().moved_px < std::max(options.convergence_px, options.settled_px));
+    else
+      CHECK(r.iterations == options.max_iterations);
   }
   SUBCASE("returning false cancels after the first iteration") {
     int n = 0;

@@ -103,3 +103,50 @@ TEST_CASE("turn_layer turns a layer's skinned shape about a point") {
     }
   }
 }
+
+TEST_CASE("unexplained_pixels and coverage_reward: what the other layers leave to a layer") {
+  const GeneratedCharacter gc = make_character(CharacterKind::articulated, 2);
+  const Puppet puppet = gc.built_puppet();
+  const Pose pose = Pose::reference(puppet);
+  const Rendering r = render(puppet, pose);
+  const ColorTarget target = make_color_target(r.color, r.alpha, 2);
+  long character = 0;
+  for (std::uint8_t a : r.alpha.data) character += a >= 128;
+  // Every layer in place: nothing is left unexplained but a few edge pixels.
+  const Mask none = unexplained_pixels(puppet, pose, {}, target);
+  long left = 0;
+  for (std::uint8_t m : none.data) left += m != 0;
+  MESSAGE("all layers: " << left << " of " << character << " character pixels unexplained");
+  CHECK(left < character / 100);
+  // Without one limb: what is left is where that limb shows.
+  int l = 1;
+  long best = 0;
+  for (int k = 1; k < puppet.layer_count(); ++k) {
+    long n = 0;
+    for (int v : r.layer.data) n += v == k;
+    if (n > best) best = n, l = k;
+  }
+  const Mask left_for_l = unexplained_pixels(puppet, pose, {l}, target);
+  long inter = 0, uni = 0;
+  for (std::size_t i = 0; i < left_for_l.data.size(); ++i) {
+    const bool a = left_for_l.data[i] != 0, b = r.layer.data[i] == l;
+    inter += a && b;
+    uni += a || b;
+  }
+  MESSAGE("without " << puppet.layers[l].name << ": IoU of the unexplained pixels and where it shows " << double(inter) / uni);
+  CHECK(double(inter) / uni > 0.9);
+  // The reward of the layer in place is nearly τ; turned away, much less.
+  const MeshLocator locator(puppet.layers[l].mesh);
+  const LayerColorPoints cp = color_points(puppet, l, locator, visible_reference_pixels(puppet, pose, l, r, locator));
+  Eigen::VectorXd params = pose.layers[l];
+  const double tau = 3.0;
+  const double in_place = coverage_reward(puppet, cp, params.data(), 1.0, target, 0, left_for_l, tau);
+  turn_layer(puppet.layers[l], 1.5, puppet.layers[l].joints.empty() ? Vec2d(150, 200) : puppet.layers[l].joints[0].at,
+             params.data());
+  const double turned = coverage_reward(puppet, cp, params.data(), 1.0, target, 0, left_for_l, tau);
+  MESSAGE("coverage reward in place " << in_place << ", turned by 1.5 rad " << turned << " (tau " << tau << ")");
+  CHECK(in_place > 0.9 * tau);
+  CHECK(in_place <= tau + 1e-12);
+  CHECK(turned < in_place - 0.3 * tau);
+  CHECK(turned >= 0.0);
+}

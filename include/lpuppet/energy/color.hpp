@@ -85,6 +85,15 @@ inline double color_pixel_energy(const ColorTarget& t, int level, const std::arr
   return m * d / 3.0 + (1.0 - m);
 }
 
+/// The opaque reference pixels of layer l (alpha >= 128), row by row.
+inline std::vector<Vec2d> opaque_pixels(const Layer& layer) {
+  std::vector<Vec2d> out;
+  for (int y = 0; y < layer.alpha.height; ++y)
+    for (int x = 0; x < layer.alpha.width; ++x)
+      if (opaque(layer.alpha, x, y)) out.push_back(Vec2d(x, y));
+  return out;
+}
+
 /// The opaque reference pixels of layer l that are visible in a rendering of
 /// the puppet at `pose` (SPEC §2.2: hidden pixels are skipped).
 inline std::vector<Vec2d> visible_reference_pixels(const Puppet& puppet, const Pose& pose, int l,

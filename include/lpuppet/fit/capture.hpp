@@ -36,6 +36,21 @@ namespace lpuppet {
 struct CaptureOptions {
   int max_iterations = 12;            ///< SPEC §2: it = 1..12
   double convergence_px = 0.05;       ///< stop when no vertex moved more than this in an iteration
+  /// [choice] Which vertices the convergence test (and rematch_until_px)
+  /// looks at: only those the frame shows, i.e. whose pixel the hard
+  /// segmentation gives to their own layer. A hidden limb has no colour and
+  /// few matches to hold it and creeps by a pixel an iteration without
+  /// changing a visible pixel; counting it (SPEC §2 literally: every vertex,
+  /// `false`) keeps nearly every frame at 12 iterations for no gain in
+  /// accuracy (bench_accuracy, iterations-4 against lpuppet).
+  bool converge_on_visible_vertices = true;
+  /// [choice] Once the matches and soft masks are held (rematch_until_px), an
+  /// iteration that moves no visible vertex more than this also ends the
+  /// loop (0: only convergence_px). What is left then is the drift of the
+  /// τ_color = 3·it schedule: a layer of several handles bends by about a
+  /// tenth of a pixel an iteration as colour gains weight over ARAP, and a
+  /// frame would otherwise always take 12 iterations.
+  double settled_px = 0.25;
   double tau_color_per_iteration = 3; ///< τ_color = 3·it (SPEC §2.2)
   /// Coarse-to-fine levels of the first iteration (1 + blurred copies, σ = 2^k);
   /// later iterations start near the answer and use `refine_levels`.
@@ -65,6 +80,9 @@ struct CaptureOptions {
   double correspondence_loss_px = 5;
   /// [choice] Below this confidence the fit is tried again (capture_pose); 0: never.
   double retry_below_confidence = 0.75;
+  /// [choice] Iterations of each retry; the retry that wins is then run on
+  /// from where it stopped (a doubtful frame costs about one fit more, not three).
+  int retry_iterations = 3;
   /// [choice] When the puppet at the start pose overlaps the frame's character
   /// by less than this IoU, the root is first moved so that the centroids
   /// agree (the character may be anywhere in a frame of another size).
@@ -84,7 +102,7 @@ struct CaptureProgress {
   int iteration = 0;     ///< 1-based
   int max_iterations = 0;
   double energy = 0;     ///< E(Θ) at the end of the iteration
-  double moved_px = 0;   ///< largest vertex motion of the iteration
+  double moved_px = 0;   ///< largest vertex motion of the iteration (of the visible ones: CaptureOptions)
   double seconds = 0;    ///< since the start of the capture
 };
 
@@ -118,6 +136,7 @@ struct CaptureResult {
   double confidence = 0;
   double color_agreement = 0, overlap = 0;  ///< its two factors
   int iterations = 0;
+  int attempts = 1;  ///< fits tried (retries of a doubtful fit included; see retry_below_confidence)
   bool converged = false;
   bool cancelled = false;
   double seconds = 0;
@@ -126,12 +145,22 @@ struct CaptureResult {
 namespace detail {
 namespace capture {
 
-/// Largest distance any posed vertex (global scale applied) moved between two poses.
-inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b) {
+/// Largest distance a posed vertex (global scale applied) moved between two
+/// poses. With `visible_in`, only vertices whose pixel at pose b is labelled
+/// with their own layer count (no such vertex: 0).
+inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b,
+                                const LabelImage* visible_in = nullptr) {
   const std::vector<Eigen::MatrixX2d> va = posed_vertices(puppet, a), vb = posed_vertices(puppet, b);
   double m = 0;
   for (std::size_t l = 0; l < va.size(); ++l)
-    if (va[l].rows() > 0) m = std::max(m, (va[l] - vb[l]).rowwise().norm().maxCoeff());
+    for (Eigen::Index i = 0; i < va[l].rows(); ++i) {
+      if (visible_in) {
+        const int x = static_cast<int>(std::lround(vb[l](i, 0))), y = static_cast<int>(std::lround(vb[l](i, 1)));
+        if (x < 0 || y < 0 || x >= visible_in->width || y >= visible_in->height) continue;
+        if ((*visible_in)(x, y) != static_cast<int>(l)) continue;
+      }
+      m = std::max(m, (va[l].row(i) - vb[l].row(i)).norm());
+    }
   return m;
 }
 
@@ -215,14 +244,17 @@ inline ImageF labelled_correspondence(const Puppet& puppet, const Pose& pose, co
 namespace detail {
 namespace capture {
 inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
-                                  const CaptureOptions& options, const CaptureCallback& progress);
+                                  const CaptureOptions& options, const CaptureCallback& progress,
+                                  int first_iteration = 1);
 }  // namespace capture
 }  // namespace detail
 
 /// Fits the puppet, from `start`, to one frame (SPEC §2).
 /// [choice] A fit whose confidence is below options.retry_below_confidence is
 /// tried again with plain squares on the correspondences and, if it did not
-/// start there, from the reference pose; the most confident fit is returned.
+/// start there, from the reference pose, each for retry_iterations; a retry
+/// more confident than the first fit is run on to max_iterations, and the most
+/// confident fit is returned.
 /// @param puppet    a built puppet
 /// @param start     the starting pose Θ_0 (the reference, or the fit of the frame this one follows)
 /// @param frame     the target: RGB and the character mask (any size)
@@ -241,12 +273,25 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
   for (std::size_t l = 0; l < start.layers.size(); ++l)
     at_reference = at_reference && start.layers[l].isZero() && start.scale == 1.0;
   if (!at_reference) tries.emplace_back(reference, options), tries.emplace_back(reference, plain);
+  int attempts = 1;
+  const CaptureOptions* winner = nullptr;  // options of the best retry, if one beats the first fit
   for (const auto& [s, o] : tries) {
-    CaptureResult r = detail::capture::capture_once(puppet, s, frame, o, progress);
-    if (r.cancelled) break;
-    if (r.confidence > best.confidence) best = std::move(r);
+    CaptureOptions short_run = o;
+    short_run.max_iterations = std::max(1, std::min(o.max_iterations, options.retry_iterations));
+    CaptureResult r = detail::capture::capture_once(puppet, s, frame, short_run, progress);
+    ++attempts;
+    if (r.cancelled) return r;
+    if (r.confidence > best.confidence) best = std::move(r), winner = &o;
     if (!(best.confidence < options.retry_below_confidence)) break;
   }
+  if (winner && !best.converged && best.iterations < options.max_iterations) {
+    // Run the winning retry on from its pose and iteration (matches and soft masks made afresh).
+    CaptureResult r = detail::capture::capture_once(puppet, best.pose, frame, *winner, progress, best.iterations + 1);
+    ++attempts;
+    if (r.cancelled) return r;
+    if (r.confidence >= best.confidence) best = std::move(r);
+  }
+  best.attempts = attempts;
   best.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return best;
 }
@@ -254,7 +299,8 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
 namespace detail {
 namespace capture {
 inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
-                                  const CaptureOptions& options, const CaptureCallback& progress) {
+                                  const CaptureOptions& options, const CaptureCallback& progress,
+                                  int first_iteration) {
   using namespace detail::capture;
   const auto t0 = std::chrono::steady_clock::now();
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
@@ -296,7 +342,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
   matching.match.threads = options.threads;
 
   bool rematch = true;
-  for (int it = 1; it <= std::max(1, options.max_iterations); ++it) {
+  for (int it = std::max(1, first_iteration); it <= std::max(1, options.max_iterations); ++it) {
     // §2.1 sparse correspondence; per layer inside the soft masks from the second iteration.
     if (options.use_correspondences && rematch) {
       // [choice] The first iteration has no soft masks yet: every layer is
@@ -309,6 +355,10 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
     // §2.2 dense registration.
     dense.tau_color = options.use_color ? options.tau_color_per_iteration * it : 0.0;
     if (it > 1) {
+      // [choice] The scale from the ratio of areas is a start for the first
+      // iteration; later ones keep the solved scale (reset each time it
+      // moved every vertex by up to a pixel and the loop never settled).
+      dense.scale_from_areas = false;
       dense.coarsest_level = std::max(0, options.refine_levels - 1);
       if (!options.search_every_iteration) dense.rotation_range = dense.root_rotation_range = 0;
     }
@@ -329,7 +379,8 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       for (const ColorTarget& t : per_layer) layer_targets.push_back(&t);
     }
     out.iterations = it;
-    const double moved = max_vertex_motion(puppet, before, pose);
+    const double moved =
+        max_vertex_motion(puppet, before, pose, options.converge_on_visible_vertices ? &seg.labels : nullptr);
     CaptureProgress pr;
     pr.iteration = it;
     pr.max_iterations = std::max(1, options.max_iterations);
@@ -345,8 +396,9 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
         break;
       }
     }
+    const bool held = !rematch;
     if (moved < options.rematch_until_px) rematch = false;
-    if (moved < options.convergence_px) {
+    if (moved < options.convergence_px || (held && moved < options.settled_px)) {
       out.converged = true;
       break;
     }

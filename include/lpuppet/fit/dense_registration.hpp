@@ -105,6 +105,52 @@ inline double correspondence_cost(const Puppet& puppet, int l, const MeshLocator
   return n > 0 ? tau * sum / static_cast<double>(corrs.size()) : 0.0;  // the mean over all correspondences
 }
 
+/// Character pixels of the target that the puppet at `pose`, without the
+/// layers in `without`, does not show in their colour: no other layer covers
+/// them, or the one that does differs by more than `tolerance` (mean squared
+/// difference per channel, colours in [0, 1]).
+inline Mask unexplained_pixels(const Puppet& puppet, const Pose& pose, const std::vector<int>& without,
+                               const ColorTarget& target, double tolerance = 0.01) {
+  const int W = target.width(), H = target.height();
+  std::vector<Eigen::MatrixX2d> posed = posed_vertices(puppet, pose);
+  for (int m : without) posed[static_cast<std::size_t>(m)].setConstant(-1e7);  // off every frame
+  const Rendering r = render_vertices(puppet, posed, RenderOptions{W, H});
+  Mask out(W, H, 1, 0);
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      if (!(target.mask[0](x, y) >= 0.5f)) continue;
+      bool shown = r.layer(x, y) >= 0;
+      if (shown) {
+        double d = 0;
+        for (int c = 0; c < 3; ++c) {
+          const double e = double(r.color(x, y, c)) - double(target.rgb[0](x, y, c));
+          d += e * e;
+        }
+        shown = d / 3.0 <= tolerance;
+      }
+      if (!shown) out(x, y) = 255;
+    }
+  return out;
+}
+
+/// τ times the mean, over a layer's colour points, of (1 − E_pixel) for the
+/// points that land on an unexplained pixel (unexplained_pixels): how much of
+/// what nobody else shows this placement of the layer shows.
+inline double coverage_reward(const Puppet& puppet, const LayerColorPoints& cp, const double* params, double scale,
+                              const ColorTarget& target, int level, const Mask& unexplained, double tau) {
+  if (cp.points.empty()) return 0.0;
+  const Layer& layer = puppet.layers[static_cast<std::size_t>(cp.layer)];
+  double sum = 0;
+  for (std::size_t k = 0; k < cp.points.size(); ++k) {
+    const Eigen::Vector3d v = skinned_pose<double>(cp.points[k], layer.handles, params);
+    const Vec2d q = apply_scale<double>(scale, puppet.centroid, Vec2d(v[0], v[1]));
+    const int x = static_cast<int>(std::lround(q.x())), y = static_cast<int>(std::lround(q.y()));
+    if (x < 0 || y < 0 || x >= unexplained.width || y >= unexplained.height || unexplained(x, y) < 128) continue;
+    sum += 1.0 - color_pixel_energy(target, level, cp.colours[k], q);
+  }
+  return tau * sum / static_cast<double>(cp.points.size());
+}
+
 struct DenseRegistrationOptions {
   double tau_color = 3.0;   ///< τ_color (SPEC §2.2: 3·it in iteration it)
   double tau_corrs = 1.0;   ///< τ_corrs
@@ -122,6 +168,9 @@ struct DenseRegistrationOptions {
   /// in the current render, is held while the layers are solved one by one,
   /// and is solved in the final joint refinement of all layers.
   bool solve_scale = true;
+  /// Start the scale from the ratio of the character's areas (see solve_scale);
+  /// false: from `start` (capture_pose does so after its first iteration).
+  bool scale_from_areas = true;
   /// Before the coarsest level, try turning the layer about its joint (the
   /// root: about its centroid) by ±k·rotation_step up to ±rotation_range and
   /// start from the best [choice: two limbs of one colour make the colour
@@ -133,6 +182,11 @@ struct DenseRegistrationOptions {
   double root_rotation_range = 0.52359877559829882;
   double rotation_step = 0.17453292519943295;  ///< 10°
   double search_loss_px = 5.0;
+  /// [choice] The search also rewards a placement for showing what the
+  /// layers placed so far leave unexplained (coverage_reward, this weight
+  /// times τ_color; 0: off). Colour alone lets a limb hide behind a body
+  /// part of its own colour, where its pixels match as well as anywhere.
+  double search_coverage_weight = 0.5;
   /// Carry each child along with its parent once the parent is solved (carry_child).
   bool carry_children = true;
   /// [choice] On a blurred level k the colour term uses 1 in 4^k of the layer's
@@ -177,7 +231,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
   Pose pose = start;
   double scale = pose.scale;
   const Rendering current = render(puppet, start, RenderOptions{target.width(), target.height()});
-  if (options.solve_scale) {
+  if (options.solve_scale && options.scale_from_areas) {
     double target_area = 0, render_area = 0;
     for (float m : target.mask[0].data) target_area += m;
     for (std::uint8_t a : current.alpha.data) render_area += a / 255.0;
@@ -191,8 +245,10 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
   // The colour points of every layer (visible at the start) and each layer's descendants.
   std::vector<LayerColorPoints> points(puppet.layers.size());
   std::vector<std::vector<int>> subtree(puppet.layers.size());
+  std::vector<long> opaque_count(puppet.layers.size(), 0);
   for (int l = 0; l < puppet.layer_count(); ++l) {
     points[l] = color_points(puppet, l, locators[l], visible_reference_pixels(puppet, pose, l, current, locators[l]));
+    opaque_count[l] = static_cast<long>(opaque_pixels(puppet.layers[l]).size());
     for (int a = puppet.layers[l].parent, guard = 0; a >= 0 && guard < puppet.layer_count(); a = puppet.layers[a].parent, ++guard)
       subtree[a].push_back(l);
   }
@@ -251,11 +307,26 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         moved.insert(moved.end(), subtree[l].begin(), subtree[l].end());
         std::vector<Eigen::VectorXd> keep, best;
         std::vector<LayerColorPoints> search_points;
+        bool hidden_at_start = false;
         for (int m : moved) {
           keep.push_back(pose.layers[m]);
-          search_points.push_back(points[m]);  // all points: the search decides the mode
+          // All visible points: the search decides the mode. [choice] A layer
+          // mostly hidden at the start (behind another in the previous
+          // frame's pose) is scored by all its opaque pixels: by its visible
+          // ones alone it would have nothing to show where it went.
+          if (2 * points[m].points.size() < static_cast<std::size_t>(opaque_count[m])) {
+            search_points.push_back(color_points(puppet, m, locators[m], opaque_pixels(puppet.layers[m])));
+            hidden_at_start = true;
+          } else {
+            search_points.push_back(points[m]);
+          }
         }
         best = keep;
+        Mask unexplained;
+        if (options.search_coverage_weight > 0 && options.tau_color > 0) {
+          pose.scale = scale;
+          unexplained = unexplained_pixels(puppet, pose, moved, target);
+        }
         double best_cost = std::numeric_limits<double>::infinity();
         const int steps = static_cast<int>(std::floor(range / options.rotation_step + 1e-9));
         for (int k = 0; k <= 2 * steps; ++k) {
@@ -269,6 +340,10 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
             if (options.tau_color > 0)
               cost += color_cost(puppet, search_points[i], pose.layers[m].data(), scale, tm, options.tau_color,
                                  std::min(level, tm.levels() - 1));
+            if (!unexplained.data.empty())
+              cost -= coverage_reward(puppet, search_points[i], pose.layers[m].data(), scale, tm,
+                                      std::min(level, tm.levels() - 1), unexplained,
+                                      options.search_coverage_weight * options.tau_color);
             if (options.tau_corrs > 0)
               cost += correspondence_cost(puppet, m, locators[m], pose.layers[m].data(), scale, active, options.tau_corrs,
                                           options.search_loss_px);
@@ -279,6 +354,12 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
           }
         }
         for (std::size_t i = 0; i < moved.size(); ++i) pose.layers[moved[i]] = best[i];
+        if (hidden_at_start && best[0] != keep[0]) {
+          // It turned out of hiding: its colour points are those visible now.
+          pose.scale = scale;
+          const Rendering now = render(puppet, pose, RenderOptions{target.width(), target.height()});
+          for (int m : moved) points[m] = color_points(puppet, m, locators[m], visible_reference_pixels(puppet, pose, m, now, locators[m]));
+        }
       }
       Problem problem;
       double* params = pose.layers[l].data();
