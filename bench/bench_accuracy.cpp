@@ -7,10 +7,13 @@
 //                  [--out FILE.md] [--threads N]
 //
 // Methods: lpuppet, single-layer-3, single-layer-6, layered-rigid, floor,
-// no-corrs, no-color, no-arap, no-joints, one-pass (default: lpuppet,
+// no-corrs, no-color, no-arap, no-joints, one-pass, iterations-N (lpuppet with
+// at most N iterations a frame) (default: lpuppet,
 // layered-rigid, floor; the single-layer models take ~25 s a frame). Frames: random poses of
 // the generator (limbs uniformly within ±90°, body ±15°, scale 0.9–1.1), each
-// fitted from the previous frame's fit, as `lpuppet fit` does.
+// fitted from the previous frame's fit, as `lpuppet fit` does. With the
+// environment variable BENCH_VERBOSE set, every frame's error, iterations,
+// attempts, confidence and seconds go to stderr.
 #include <lpuppet/fit/baselines.hpp>
 #include <lpuppet/fit/capture.hpp>
 #include <lpuppet/fit/texture_completion.hpp>
@@ -309,7 +312,7 @@ int main(int argc, char** argv) {
           std::string s;
           for (const auto& k : methods) s += (s.empty() ? "" : ",") + k;
           return s;
-        }() << "`\n\n"
+        }() << " --threads " << threads << "`\n\n"
      << seeds << " seeds × " << frames
      << " frames per kind, 300×400; limbs uniformly within ±90°, body ±15°, scale 0.9–1.1; each frame fitted from "
         "the previous fit. Error: distance in px between where the fit and the generator's (finer, differently "
