@@ -329,6 +329,44 @@ class Error : public std::runtime_error {
 /// Coordinates: integer (x, y) at pixel centres, x right, y down (SPEC §1).
 #include <cstdint>
 
+// ---- begin lpuppet/core/geometry.hpp ----
+/// @file geometry.hpp
+/// 2-D rotations and points, templated on the scalar. R(θ) = [cos −sin; sin cos]
+/// applied to (x, y) with y down: a positive θ turns clockwise on screen (SPEC §1).
+
+namespace lpuppet {
+
+template <class T>
+using Vec2 = Eigen::Matrix<T, 2, 1>;
+using Vec2d = Eigen::Vector2d;
+
+/// R(θ) v
+template <class T>
+Vec2<T> rotate(const T& theta, const Vec2<T>& v) {
+  using std::cos;
+  using std::sin;
+  const T c = cos(theta), s = sin(theta);
+  return Vec2<T>(c * v.x() - s * v.y(), s * v.x() + c * v.y());
+}
+
+/// Twice the signed area of triangle (a, b, c); positive when a→b→c turns
+/// counter-clockwise in the usual maths frame (clockwise on screen, y down).
+template <class T>
+T orient2d(const Vec2<T>& a, const Vec2<T>& b, const Vec2<T>& c) {
+  return (b.x() - a.x()) * (c.y() - a.y()) - (b.y() - a.y()) * (c.x() - a.x());
+}
+
+/// Wrap an angle to (−π, π].
+inline double wrap_angle(double a) {
+  const double two_pi = 6.283185307179586476925286766559;
+  a = std::fmod(a, two_pi);
+  if (a <= -3.14159265358979323846) a += two_pi;
+  if (a > 3.14159265358979323846) a -= two_pi;
+  return a;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/core/geometry.hpp ----
 
 namespace lpuppet {
 
@@ -393,6 +431,20 @@ void sample_bilinear(const Image<P>& img, const S& x, const S& y, S* out) {
 /// Whether a mask pixel is opaque (alpha >= 128, SPEC §1).
 inline bool opaque(const Mask& alpha, int x, int y) { return alpha(x, y) >= 128; }
 
+/// The mean position of the opaque pixels of a mask (>= 128), looking at every
+/// `step`-th row and column; `none` where it has none.
+/// @param count  optional: how many opaque pixels were looked at
+inline Vec2d mask_centroid(const Mask& m, const Vec2d& none = Vec2d::Zero(), int step = 1, double* count = nullptr) {
+  Vec2d sum = Vec2d::Zero();
+  double n = 0;
+  step = step < 1 ? 1 : step;
+  for (int y = 0; y < m.height; y += step)
+    for (int x = 0; x < m.width; x += step)
+      if (opaque(m, x, y)) sum += Vec2d(x, y), n += 1;
+  if (count) *count = n;
+  return n > 0 ? Vec2d(sum / n) : none;
+}
+
 }  // namespace lpuppet
 // ---- end lpuppet/core/image.hpp ----
 
@@ -412,44 +464,6 @@ inline ImageF gaussian_blur(const ImageF& in, double sigma) {
 
 }  // namespace lpuppet
 // ---- end lpuppet/core/filter.hpp ----
-// ---- begin lpuppet/core/geometry.hpp ----
-/// @file geometry.hpp
-/// 2-D rotations and points, templated on the scalar. R(θ) = [cos −sin; sin cos]
-/// applied to (x, y) with y down: a positive θ turns clockwise on screen (SPEC §1).
-
-namespace lpuppet {
-
-template <class T>
-using Vec2 = Eigen::Matrix<T, 2, 1>;
-using Vec2d = Eigen::Vector2d;
-
-/// R(θ) v
-template <class T>
-Vec2<T> rotate(const T& theta, const Vec2<T>& v) {
-  using std::cos;
-  using std::sin;
-  const T c = cos(theta), s = sin(theta);
-  return Vec2<T>(c * v.x() - s * v.y(), s * v.x() + c * v.y());
-}
-
-/// Twice the signed area of triangle (a, b, c); positive when a→b→c turns
-/// counter-clockwise in the usual maths frame (clockwise on screen, y down).
-template <class T>
-T orient2d(const Vec2<T>& a, const Vec2<T>& b, const Vec2<T>& c) {
-  return (b.x() - a.x()) * (c.y() - a.y()) - (b.y() - a.y()) * (c.x() - a.x());
-}
-
-/// Wrap an angle to (−π, π].
-inline double wrap_angle(double a) {
-  const double two_pi = 6.283185307179586476925286766559;
-  a = std::fmod(a, two_pi);
-  if (a <= -3.14159265358979323846) a += two_pi;
-  if (a > 3.14159265358979323846) a -= two_pi;
-  return a;
-}
-
-}  // namespace lpuppet
-// ---- end lpuppet/core/geometry.hpp ----
 // ---- begin lpuppet/core/parallel.hpp ----
 /// @file parallel.hpp
 /// parallel_for over a fixed number of chunks: the split of work does not
@@ -8415,12 +8429,7 @@ inline ModelPuppet layered_rigid_model(const Puppet& puppet, const BuildOptions&
   ModelPuppet m = layered_model(puppet);
   for (Layer& l : m.puppet.layers) {
     if (l.handle_count() <= 1) continue;
-    Vec2d c = Vec2d::Zero();
-    double n = 0;
-    for (int y = 0; y < l.alpha.height; ++y)
-      for (int x = 0; x < l.alpha.width; ++x)
-        if (opaque(l.alpha, x, y)) c += Vec2d(x, y), n += 1;
-    if (n > 0) c /= n;
+    const Vec2d c = mask_centroid(l.alpha);
     Vec2d best = l.handles[0];
     for (const Vec2d& h : l.handles)
       if ((h - c).squaredNorm() < (best - c).squaredNorm()) best = h;
@@ -8503,13 +8512,7 @@ inline void turn_layer(const Layer& layer, double phi, const Vec2d& c, double* p
 /// puts it now, or (the root, or no joint) the posed centroid of its opaque pixels.
 inline Vec2d layer_pivot(const Layer& layer, const MeshLocator& locator, const double* params) {
   if (!layer.joints.empty()) return skin_point<double>(layer, params, locator.locate(layer.joints[0].at));
-  Vec2d sum = Vec2d::Zero();
-  double n = 0;
-  for (int y = 0; y < layer.alpha.height; y += 2)
-    for (int x = 0; x < layer.alpha.width; x += 2)
-      if (opaque(layer.alpha, x, y)) sum += Vec2d(x, y), n += 1;
-  const Vec2d c = n > 0 ? Vec2d(sum / n) : Vec2d::Zero();
-  return skin_point<double>(layer, params, locator.locate(c));
+  return skin_point<double>(layer, params, locator.locate(mask_centroid(layer.alpha, Vec2d::Zero(), 2)));
 }
 
 /// The local rotation of a skinned layer at a reference point: the rotation
@@ -9124,15 +9127,6 @@ inline double mask_iou(const Mask& a, const Mask& b) {
     uni += x || y;
   }
   return uni > 0 ? double(inter) / double(uni) : 0.0;
-}
-
-inline Vec2d mask_centroid(const Mask& m) {
-  Vec2d s = Vec2d::Zero();
-  double n = 0;
-  for (int y = 0; y < m.height; ++y)
-    for (int x = 0; x < m.width; ++x)
-      if (m(x, y) >= 128) s += Vec2d(x, y), n += 1;
-  return n > 0 ? Vec2d(s / n) : Vec2d::Zero();
 }
 
 /// Sparse matches → correspondences of the energy (layer of the reference keypoint, weight ω).

@@ -53,3 +53,22 @@ TEST_CASE("Image indexing is row-major with interleaved channels") {
   CHECK_FALSE(img.contains(0, -1));
   CHECK(Image<int>().empty());
 }
+
+TEST_CASE("mask_centroid: the mean of the opaque pixels, with a step and a count") {
+  Mask m(10, 8, 1, 0);
+  CHECK(mask_centroid(m).isZero());
+  CHECK(mask_centroid(m, Vec2d(4.5, 3.5)) == Vec2d(4.5, 3.5));  // none opaque: the fallback
+  for (int y = 2; y <= 5; ++y)
+    for (int x = 1; x <= 6; ++x) m(x, y) = 200;  // a 6 x 4 block centred on (3.5, 3.5)
+  m(9, 0) = 127;                                 // below the opacity threshold
+  double n = 0;
+  const Vec2d c = mask_centroid(m, Vec2d::Zero(), 1, &n);
+  CHECK(n == 24);
+  CHECK(c.x() == doctest::Approx(3.5));
+  CHECK(c.y() == doctest::Approx(3.5));
+  // Every 2nd row and column: x in {2, 4, 6}, y in {2, 4}.
+  const Vec2d s = mask_centroid(m, Vec2d::Zero(), 2, &n);
+  CHECK(n == 6);
+  CHECK(s.x() == doctest::Approx(4.0));
+  CHECK(s.y() == doctest::Approx(3.0));
+}

@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "geometry.hpp"
 #include "scalar.hpp"
 
 namespace lpuppet {
@@ -71,5 +72,19 @@ void sample_bilinear(const Image<P>& img, const S& x, const S& y, S* out) {
 
 /// Whether a mask pixel is opaque (alpha >= 128, SPEC §1).
 inline bool opaque(const Mask& alpha, int x, int y) { return alpha(x, y) >= 128; }
+
+/// The mean position of the opaque pixels of a mask (>= 128), looking at every
+/// `step`-th row and column; `none` where it has none.
+/// @param count  optional: how many opaque pixels were looked at
+inline Vec2d mask_centroid(const Mask& m, const Vec2d& none = Vec2d::Zero(), int step = 1, double* count = nullptr) {
+  Vec2d sum = Vec2d::Zero();
+  double n = 0;
+  step = step < 1 ? 1 : step;
+  for (int y = 0; y < m.height; y += step)
+    for (int x = 0; x < m.width; x += step)
+      if (opaque(m, x, y)) sum += Vec2d(x, y), n += 1;
+  if (count) *count = n;
+  return n > 0 ? Vec2d(sum / n) : none;
+}
 
 }  // namespace lpuppet

@@ -84,12 +84,7 @@ inline ModelPuppet layered_rigid_model(const Puppet& puppet, const BuildOptions&
   ModelPuppet m = layered_model(puppet);
   for (Layer& l : m.puppet.layers) {
     if (l.handle_count() <= 1) continue;
-    Vec2d c = Vec2d::Zero();
-    double n = 0;
-    for (int y = 0; y < l.alpha.height; ++y)
-      for (int x = 0; x < l.alpha.width; ++x)
-        if (opaque(l.alpha, x, y)) c += Vec2d(x, y), n += 1;
-    if (n > 0) c /= n;
+    const Vec2d c = mask_centroid(l.alpha);
     Vec2d best = l.handles[0];
     for (const Vec2d& h : l.handles)
       if ((h - c).squaredNorm() < (best - c).squaredNorm()) best = h;

@@ -174,15 +174,6 @@ inline double mask_iou(const Mask& a, const Mask& b) {
   return uni > 0 ? double(inter) / double(uni) : 0.0;
 }
 
-inline Vec2d mask_centroid(const Mask& m) {
-  Vec2d s = Vec2d::Zero();
-  double n = 0;
-  for (int y = 0; y < m.height; ++y)
-    for (int x = 0; x < m.width; ++x)
-      if (m(x, y) >= 128) s += Vec2d(x, y), n += 1;
-  return n > 0 ? Vec2d(s / n) : Vec2d::Zero();
-}
-
 /// Sparse matches → correspondences of the energy (layer of the reference keypoint, weight ω).
 inline std::vector<Correspondence> to_correspondences(const ImageMatch& m, const LabelImage& ref_layers,
                                                       double min_confidence) {

@@ -41,13 +41,7 @@ inline void turn_layer(const Layer& layer, double phi, const Vec2d& c, double* p
 /// puts it now, or (the root, or no joint) the posed centroid of its opaque pixels.
 inline Vec2d layer_pivot(const Layer& layer, const MeshLocator& locator, const double* params) {
   if (!layer.joints.empty()) return skin_point<double>(layer, params, locator.locate(layer.joints[0].at));
-  Vec2d sum = Vec2d::Zero();
-  double n = 0;
-  for (int y = 0; y < layer.alpha.height; y += 2)
-    for (int x = 0; x < layer.alpha.width; x += 2)
-      if (opaque(layer.alpha, x, y)) sum += Vec2d(x, y), n += 1;
-  const Vec2d c = n > 0 ? Vec2d(sum / n) : Vec2d::Zero();
-  return skin_point<double>(layer, params, locator.locate(c));
+  return skin_point<double>(layer, params, locator.locate(mask_centroid(layer.alpha, Vec2d::Zero(), 2)));
 }
 
 /// The local rotation of a skinned layer at a reference point: the rotation
