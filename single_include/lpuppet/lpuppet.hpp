@@ -8570,31 +8570,38 @@ inline double correspondence_cost(const Puppet& puppet, int l, const MeshLocator
   return n > 0 ? tau * sum / static_cast<double>(corrs.size()) : 0.0;  // the mean over all correspondences
 }
 
-/// Character pixels of the target that the puppet at `pose`, without the
-/// layers in `without`, does not show in their colour: no other layer covers
-/// them, or the one that does differs by more than `tolerance` (mean squared
-/// difference per channel, colours in [0, 1]).
-inline Mask unexplained_pixels(const Puppet& puppet, const Pose& pose, const std::vector<int>& without,
-                               const ColorTarget& target, double tolerance = 0.01) {
+/// Per target pixel, the layer that the puppet at `pose`, without the layers
+/// in `without`, shows there in the target's colour (mean squared difference
+/// per channel at most `tolerance`, colours in [0, 1]); −1 where no layer
+/// covers the pixel or the one that does shows another colour.
+inline LabelImage explaining_layers(const Puppet& puppet, const Pose& pose, const std::vector<int>& without,
+                                    const ColorTarget& target, double tolerance = 0.01) {
   const int W = target.width(), H = target.height();
   std::vector<Eigen::MatrixX2d> posed = posed_vertices(puppet, pose);
   for (int m : without) posed[static_cast<std::size_t>(m)].setConstant(-1e7);  // off every frame
   const Rendering r = render_vertices(puppet, posed, RenderOptions{W, H});
-  Mask out(W, H, 1, 0);
+  LabelImage out(W, H, 1, -1);
   for (int y = 0; y < H; ++y)
     for (int x = 0; x < W; ++x) {
-      if (!(target.mask[0](x, y) >= 0.5f)) continue;
-      bool shown = r.layer(x, y) >= 0;
-      if (shown) {
-        double d = 0;
-        for (int c = 0; c < 3; ++c) {
-          const double e = double(r.color(x, y, c)) - double(target.rgb[0](x, y, c));
-          d += e * e;
-        }
-        shown = d / 3.0 <= tolerance;
+      if (r.layer(x, y) < 0) continue;
+      double d = 0;
+      for (int c = 0; c < 3; ++c) {
+        const double e = double(r.color(x, y, c)) - double(target.rgb[0](x, y, c));
+        d += e * e;
       }
-      if (!shown) out(x, y) = 255;
+      if (d / 3.0 <= tolerance) out(x, y) = r.layer(x, y);
     }
+  return out;
+}
+
+/// Character pixels of the target that the puppet at `pose`, without the
+/// layers in `without`, does not show in their colour (explaining_layers).
+inline Mask unexplained_pixels(const Puppet& puppet, const Pose& pose, const std::vector<int>& without,
+                               const ColorTarget& target, double tolerance = 0.01) {
+  const LabelImage shown = explaining_layers(puppet, pose, without, target, tolerance);
+  Mask out(target.width(), target.height(), 1, 0);
+  for (std::size_t i = 0; i < out.data.size(); ++i)
+    if (target.mask[0].data[i] >= 0.5f && shown.data[i] < 0) out.data[i] = 255;
   return out;
 }
 
@@ -8641,8 +8648,10 @@ struct DenseRegistrationOptions {
   /// start from the best [choice: two limbs of one colour make the colour
   /// energy bimodal, and its coarse levels alone do not always pick the right mode].
   /// The search scores the colour term plus the layer's correspondences under
-  /// a Cauchy loss (scale search_loss_px). Ranges: the whole circle for a
-  /// child layer (limbs turn up to ±90° from any start), ±30° for the root.
+  /// a Cauchy loss (scale search_loss_px), those of a child only where they
+  /// agree with its joint (joint_consistency_px). It runs for a layer hidden
+  /// at the start too. Ranges: the whole circle for a child layer (limbs turn
+  /// up to ±90° from any start), ±30° for the root.
   double rotation_range = 3.1415926535897931;
   double root_rotation_range = 0.52359877559829882;
   double rotation_step = 0.17453292519943295;  ///< 10°
@@ -8652,6 +8661,24 @@ struct DenseRegistrationOptions {
   /// times τ_color; 0: off). Colour alone lets a limb hide behind a body
   /// part of its own colour, where its pixels match as well as anywhere.
   double search_coverage_weight = 0.5;
+  /// [choice] Also try a bendable leaf layer unbent (its reference shape,
+  /// rigid, about its joint): a limb bent in the previous frame and straight
+  /// in this one matches no rotation of its previous shape.
+  bool search_unbent = true;
+  /// [choice] In the search, a match of the searched layer (or one below it)
+  /// whose target pixel a layer placed earlier in this pass already shows in
+  /// its colour does not vote: two limbs alike match each other's pixels, and
+  /// such matches led a limb onto its twin (bench_accuracy, mixed).
+  bool search_skip_explained_matches = true;
+  /// [choice] Below a non-root layer, each child (with its descendants) is
+  /// turned about its joint to its best angle for every candidate angle of
+  /// the layer (36 × 36 placements of an upper arm and its forearm): a bent
+  /// elbow matches no angle of the upper arm with the forearm held at the
+  /// start's bend. false: the children are carried rigidly.
+  bool search_nested = true;
+  /// [choice] At most about this many colour points a layer in the search
+  /// (every n-th; 0: all): it scores the blurred coarsest level.
+  int search_point_count = 400;
   /// Carry each child along with its parent once the parent is solved (carry_child).
   bool carry_children = true;
   /// [choice] On a blurred level k the colour term uses 1 in 4^k of the layer's
@@ -8729,8 +8756,13 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
   };
   // The correspondences in use: those of a child layer that disagree with its
   // joint get weight 0 once its parent is placed (the mean stays over all).
+  // The rotation search of a child (`searched`) never scores them: it turns
+  // the layer about that joint, where they cannot be met.
   std::vector<Correspondence> active = corrs;
+  std::vector<Correspondence> searched;  // what the rotation search of the current layer scores
+  std::vector<char> placed(puppet.layers.size(), 0);
   for (int l : puppet.tree_order()) {
+    searched = active;
     const Layer& layer = puppet.layers[l];
     const ColorTarget& t = target_of(l);
     if (options.joint_consistency_px > 0 && layer.parent >= 0 && !layer.joints.empty()) {
@@ -8751,7 +8783,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         const double r = scale * (c.reference - j).norm(), d = (c.target - J).norm();
         total += c.weight;
         if (std::abs(d - r) > options.joint_consistency_px + options.joint_consistency_fraction * r)
-          drop.push_back(i);
+          drop.push_back(i), searched[i].weight = 0.0;
         else
           kept += c.weight;
       }
@@ -8763,7 +8795,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
     const int coarsest = options.coarsest_level < 0 ? t.levels() - 1 : std::min(options.coarsest_level, t.levels() - 1);
     for (int level = coarsest; level >= 0; --level) {
       const double range = layer.parent < 0 ? options.root_rotation_range : options.rotation_range;
-      if (level == coarsest && range > 0 && options.rotation_step > 0 && !cp.points.empty()) {
+      if (level == coarsest && range > 0 && options.rotation_step > 0 && opaque_count[l] > 0) {
         // Rotation search on the coarsest level: the layer turns about its
         // joint with its descendants attached; scored by the colour term and
         // the correspondences of the layer and its descendants.
@@ -8772,6 +8804,13 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         moved.insert(moved.end(), subtree[l].begin(), subtree[l].end());
         std::vector<Eigen::VectorXd> keep, best;
         std::vector<LayerColorPoints> search_points;
+        // The search samples the blurred coarsest level (search_point_count).
+        auto thin = [&](const LayerColorPoints& cp) {
+          const int n = static_cast<int>(cp.points.size());
+          return options.search_point_count > 0 && n > options.search_point_count
+                     ? every_nth_point(cp, n / options.search_point_count)
+                     : cp;
+        };
         bool hidden_at_start = false;
         for (int m : moved) {
           keep.push_back(pose.layers[m]);
@@ -8780,10 +8819,10 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
           // frame's pose) is scored by all its opaque pixels: by its visible
           // ones alone it would have nothing to show where it went.
           if (2 * points[m].points.size() < static_cast<std::size_t>(opaque_count[m])) {
-            search_points.push_back(color_points(puppet, m, locators[m], opaque_pixels(puppet.layers[m])));
+            search_points.push_back(thin(color_points(puppet, m, locators[m], opaque_pixels(puppet.layers[m]))));
             hidden_at_start = true;
           } else {
-            search_points.push_back(points[m]);
+            search_points.push_back(thin(points[m]));
           }
         }
         best = keep;
@@ -8792,26 +8831,109 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
           pose.scale = scale;
           unexplained = unexplained_pixels(puppet, pose, moved, target);
         }
+        LabelImage shown_by_placed;
+        if (options.search_skip_explained_matches) {
+          // A match on a pixel that a placed layer shows is that layer's
+          // (search_skip_explained_matches).
+          std::vector<int> unplaced = moved;
+          for (int m = 0; m < puppet.layer_count(); ++m)
+            if (!placed[static_cast<std::size_t>(m)] && std::find(moved.begin(), moved.end(), m) == moved.end())
+              unplaced.push_back(m);
+          pose.scale = scale;
+          shown_by_placed = explaining_layers(puppet, pose, unplaced, target);
+          for (Correspondence& c : searched) {
+            if (c.weight <= 0 || std::find(moved.begin(), moved.end(), c.layer) == moved.end()) continue;
+            const int x = static_cast<int>(std::lround(c.target.x())), y = static_cast<int>(std::lround(c.target.y()));
+            if (shown_by_placed.contains(x, y) && shown_by_placed(x, y) >= 0) c.weight = 0;
+          }
+        }
         double best_cost = std::numeric_limits<double>::infinity();
         const int steps = static_cast<int>(std::floor(range / options.rotation_step + 1e-9));
-        for (int k = 0; k <= 2 * steps; ++k) {
-          const double phi = (k % 2 ? 1 : -1) * ((k + 1) / 2) * options.rotation_step;  // 0, −Δ, +Δ, −2Δ, ...
+        // A bendable leaf layer (several handles, a joint, no descendants) is
+        // also tried unbent (search_unbent): its reference shape, rigid,
+        // turned about the joint to every angle of the full circle.
+        const bool unbent = options.search_unbent && moved.size() == 1 && layer.handle_count() > 1 &&
+                            !layer.joints.empty() && layer.parent >= 0;
+        const int circle_steps = static_cast<int>(std::floor(2 * 3.14159265358979323846 / options.rotation_step + 1e-9));
+        const int rest_steps = unbent ? circle_steps : 0;
+        // The score of moved layer i where it is now: colour − coverage + matches.
+        auto score = [&](std::size_t i) {
+          const int m = moved[i];
+          const ColorTarget& tm = target_of(m);
+          const int lv = std::min(level, tm.levels() - 1);
+          double v = 0;
+          if (options.tau_color > 0)
+            v += color_cost(puppet, search_points[i], pose.layers[m].data(), scale, tm, options.tau_color, lv);
+          if (!unexplained.data.empty())
+            v -= coverage_reward(puppet, search_points[i], pose.layers[m].data(), scale, tm, lv, unexplained,
+                                 options.search_coverage_weight * options.tau_color);
+          if (options.tau_corrs > 0)
+            v += correspondence_cost(puppet, m, locators[m], pose.layers[m].data(), scale, searched, options.tau_corrs,
+                                     options.search_loss_px);
+          return v;
+        };
+        // Below a non-root layer, each child group is turned to its best
+        // angle for every angle of the layer (search_nested).
+        std::vector<std::vector<std::size_t>> groups;  // per direct child: its indices in `moved`
+        if (options.search_nested && layer.parent >= 0)
+          for (std::size_t i = 1; i < moved.size(); ++i)
+            if (puppet.layers[moved[i]].parent == l && !puppet.layers[moved[i]].joints.empty()) {
+              std::vector<std::size_t> g = {i};
+              for (std::size_t k = 1; k < moved.size(); ++k)
+                for (int a = puppet.layers[moved[k]].parent; a >= 0; a = puppet.layers[a].parent)
+                  if (a == moved[i]) {
+                    g.push_back(k);
+                    break;
+                  }
+              groups.push_back(std::move(g));
+            }
+        std::vector<char> grouped(moved.size(), 0);
+        for (const auto& g : groups)
+          for (std::size_t i : g) grouped[i] = 1;
+        for (int k = 0; k <= 2 * steps + rest_steps; ++k) {
+          const bool rest = k > 2 * steps;
+          const double phi = rest ? (k - 2 * steps - 1) * options.rotation_step
+                                  : (k % 2 ? 1 : -1) * ((k + 1) / 2) * options.rotation_step;  // 0, −Δ, +Δ, −2Δ, ...
           double cost = 0;
           for (std::size_t i = 0; i < moved.size(); ++i) {
             const int m = moved[i];
             pose.layers[m] = keep[i];
-            turn_layer(puppet.layers[m], phi, c, pose.layers[m].data());
-            const ColorTarget& tm = target_of(m);
-            if (options.tau_color > 0)
-              cost += color_cost(puppet, search_points[i], pose.layers[m].data(), scale, tm, options.tau_color,
-                                 std::min(level, tm.levels() - 1));
-            if (!unexplained.data.empty())
-              cost -= coverage_reward(puppet, search_points[i], pose.layers[m].data(), scale, tm,
-                                      std::min(level, tm.levels() - 1), unexplained,
-                                      options.search_coverage_weight * options.tau_color);
-            if (options.tau_corrs > 0)
-              cost += correspondence_cost(puppet, m, locators[m], pose.layers[m].data(), scale, active, options.tau_corrs,
-                                          options.search_loss_px);
+            if (rest) {
+              // x ↦ R(φ)(x − j) + c for every handle: θ_i = φ, t_i = (R − I)(h_i − j) + c − j.
+              const Vec2d j = layer.joints[0].at;
+              for (int h = 0; h < layer.handle_count(); ++h) {
+                const Vec2d t = rotate<double>(phi, layer.handles[h] - j) - (layer.handles[h] - j) + c - j;
+                pose.layers[m][3 * h] = phi;
+                pose.layers[m][3 * h + 1] = t.x();
+                pose.layers[m][3 * h + 2] = t.y();
+              }
+            } else {
+              turn_layer(puppet.layers[m], phi, c, pose.layers[m].data());
+            }
+            if (!grouped[i]) cost += score(i);
+          }
+          for (const auto& g : groups) {
+            const int ch = moved[g[0]];
+            const Vec2d cj = layer_pivot(puppet.layers[ch], locators[ch], pose.layers[ch].data());
+            std::vector<Eigen::VectorXd> base, chosen;
+            for (std::size_t i : g) base.push_back(pose.layers[moved[i]]);
+            chosen = base;
+            double best_g = std::numeric_limits<double>::infinity();
+            for (int kk = 0; kk < circle_steps; ++kk) {
+              const double psi = (kk % 2 ? 1 : -1) * ((kk + 1) / 2) * options.rotation_step;
+              double v = 0;
+              for (std::size_t a = 0; a < g.size(); ++a) {
+                pose.layers[moved[g[a]]] = base[a];
+                turn_layer(puppet.layers[moved[g[a]]], psi, cj, pose.layers[moved[g[a]]].data());
+                v += score(g[a]);
+              }
+              if (v < best_g) {
+                best_g = v;
+                for (std::size_t a = 0; a < g.size(); ++a) chosen[a] = pose.layers[moved[g[a]]];
+              }
+            }
+            for (std::size_t a = 0; a < g.size(); ++a) pose.layers[moved[g[a]]] = chosen[a];
+            cost += best_g;
           }
           if (cost < best_cost) {
             best_cost = cost;
@@ -8858,6 +8980,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         ++report->solves;
       }
     }
+    placed[static_cast<std::size_t>(l)] = 1;
     if (options.carry_children)
       for (int c = 0; c < puppet.layer_count(); ++c)
         if (puppet.layers[c].parent == l)

@@ -8,6 +8,7 @@
 #include <lpuppet/synth/ground_truth.hpp>
 #include <lpuppet/synth/posing.hpp>
 #include <random>
+#include <sstream>
 
 #include "../support/fit_truth.hpp"
 
@@ -135,6 +136,20 @@ TEST_CASE("unexplained_pixels and coverage_reward: what the other layers leave t
   }
   MESSAGE("without " << puppet.layers[l].name << ": IoU of the unexplained pixels and where it shows " << double(inter) / uni);
   CHECK(double(inter) / uni > 0.9);
+  // explaining_layers: the layer each pixel shows, where its colour is the target's.
+  const LabelImage shown = explaining_layers(puppet, pose, {}, target), shown_without = explaining_layers(puppet, pose, {l}, target);
+  long agree = 0, shown_px = 0;
+  for (std::size_t i = 0; i < shown.data.size(); ++i) {
+    if (shown.data[i] >= 0) {
+      ++shown_px;
+      agree += shown.data[i] == r.layer.data[i];
+    }
+    REQUIRE((shown.data[i] < 0) == (none.data[i] != 0 || r.alpha.data[i] < 128));
+    REQUIRE(shown_without.data[i] != l);
+    REQUIRE((shown_without.data[i] < 0) == (left_for_l.data[i] != 0 || r.alpha.data[i] < 128));
+  }
+  CHECK(agree == shown_px);
+  CHECK(shown_px > character * 99 / 100);
   // The reward of the layer in place is nearly τ; turned away, much less.
   const MeshLocator locator(puppet.layers[l].mesh);
   const LayerColorPoints cp = color_points(puppet, l, locator, visible_reference_pixels(puppet, pose, l, r, locator));
@@ -149,4 +164,85 @@ TEST_CASE("unexplained_pixels and coverage_reward: what the other layers leave t
   CHECK(in_place <= tau + 1e-12);
   CHECK(turned < in_place - 0.3 * tau);
   CHECK(turned >= 0.0);
+}
+
+TEST_CASE("rotation search: an elbow bent far from the start is found by turning the forearm for every angle of the upper arm") {
+  // bench_accuracy's articulated seed 2, frame 1: a character with two-layer
+  // arms (upper arm → forearm). Its true pose (fitted to true
+  // correspondences) with one arm turned at the shoulder and bent at the
+  // elbow is the start; the other layers have true sparse matches, the arm
+  // none: colour must bring it back.
+  const GeneratedCharacter gc = make_character(CharacterKind::articulated, 2);
+  const Puppet puppet = gc.built_puppet();
+  const TruthFrame f1 = render_truth(gc.truth, random_sequence(gc.truth, 1002, 2)[1], &puppet);
+  DenseRegistrationOptions truth_fit;
+  truth_fit.tau_color = 0;
+  const ColorTarget target = make_color_target(f1.rgb, f1.alpha, 4);
+  const Pose truth = register_dense(puppet, Pose::reference(puppet), target, true_correspondences(puppet, f1, 200, 1), truth_fit);
+  REQUIRE(visible_error(puppet, truth, f1).mean < 0.3);
+  // The arm that shows most in frame 1: an upper arm (its parent is the root) and its forearm.
+  int upper = -1, fore = -1;
+  long most = 0;
+  for (int l = 0; l < puppet.layer_count(); ++l) {
+    const int parent = puppet.layers[l].parent;
+    if (parent < 0 || puppet.layers[parent].parent < 0) continue;
+    long n = 0;
+    for (int y = 0; y < puppet.height; ++y)
+      for (int x = 0; x < puppet.width; ++x)
+        n += (f1.validity(parent, x, y) == TruthValidity::visible) + (f1.validity(l, x, y) == TruthValidity::visible);
+    if (n > most) most = n, upper = parent, fore = l;
+  }
+  REQUIRE(upper >= 0);
+  // The error of the arm's visible pixels (the other layers put at the truth).
+  auto arm_error = [&](const Pose& p) {
+    Pose only_arm = truth;
+    only_arm.layers[upper] = p.layers[upper];
+    only_arm.layers[fore] = p.layers[fore];
+    only_arm.scale = p.scale;
+    double sum = 0;
+    long n = 0;
+    for (int l : {upper, fore}) {
+      const MeshLocator loc(puppet.layers[l].mesh);
+      for (int y = 0; y < puppet.height; ++y)
+        for (int x = 0; x < puppet.width; ++x) {
+          if (f1.validity(l, x, y) != TruthValidity::visible) continue;
+          const Vec2d q = apply_scale<double>(only_arm.scale, puppet.centroid,
+                                              skin_point<double>(puppet.layers[l], only_arm.layers[l].data(), loc.locate(Vec2d(x, y))));
+          sum += (q - Vec2d(f1.location[l](x, y, 0), f1.location[l](x, y, 1))).norm();
+          ++n;
+        }
+    }
+    return n ? sum / n : 0.0;
+  };
+  std::vector<Correspondence> others;
+  for (const Correspondence& c : true_correspondences(puppet, f1, 30, 2))
+    if (c.layer != upper && c.layer != fore) others.push_back(c);
+  // Starts: the truth with that arm turned at the shoulder and bent at the elbow (degrees).
+  const double turns[][2] = {{150, -120}, {90, 90}, {-100, 120}, {-150, 60}, {120, 150}, {60, -90}};
+  DenseRegistrationOptions nested, flat;
+  flat.search_nested = false;
+  int found_nested = 0, found_flat = 0;
+  std::ostringstream msg;
+  msg << puppet.layers[upper].name << " + " << puppet.layers[fore].name << ", arm error (px) start / nested / carried:";
+  for (const auto& turn : turns) {
+    Pose start = truth;
+    const MeshLocator upper_loc(puppet.layers[upper].mesh), fore_loc(puppet.layers[fore].mesh);
+    const double rad = 3.14159265358979 / 180;
+    const Vec2d shoulder = layer_pivot(puppet.layers[upper], upper_loc, start.layers[upper].data());
+    turn_layer(puppet.layers[upper], turn[0] * rad, shoulder, start.layers[upper].data());
+    turn_layer(puppet.layers[fore], turn[0] * rad, shoulder, start.layers[fore].data());
+    const Vec2d elbow = layer_pivot(puppet.layers[fore], fore_loc, start.layers[fore].data());
+    turn_layer(puppet.layers[fore], turn[1] * rad, elbow, start.layers[fore].data());
+    REQUIRE(arm_error(start) > 20.0);
+    const double a = arm_error(register_dense(puppet, start, target, others, nested));
+    const double b = arm_error(register_dense(puppet, start, target, others, flat));
+    found_nested += a < 1.0;
+    found_flat += b < 1.0;
+    msg << " (" << turn[0] << "°, " << turn[1] << "°) " << arm_error(start) << " / " << a << " / " << b << ";";
+  }
+  MESSAGE(msg.str() << " recovered " << found_nested << " and " << found_flat << " of 6");
+  // Measured: 6 of 6 nested, 4 of 6 carried. (On seed 4, whose green arms
+  // lie over a green body, colour alone finds 3 and 2 of the same starts.)
+  CHECK(found_nested >= 5);
+  CHECK(found_nested >= found_flat + 2);
 }
