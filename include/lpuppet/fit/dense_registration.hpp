@@ -177,9 +177,8 @@ struct DenseRegistrationOptions {
   /// start from the best [choice: two limbs of one colour make the colour
   /// energy bimodal, and its coarse levels alone do not always pick the right mode].
   /// The search scores the colour term plus the layer's correspondences under
-  /// a Cauchy loss (scale search_loss_px), those of a child only where they
-  /// agree with its joint (joint_consistency_px). It runs for a layer hidden
-  /// at the start too. Ranges: the whole circle for a child layer (limbs turn
+  /// a Cauchy loss (scale search_loss_px). It runs for a layer hidden at the
+  /// start too. Ranges: the whole circle for a child layer (limbs turn
   /// up to ±90° from any start), ±30° for the root.
   double rotation_range = 3.1415926535897931;
   double root_rotation_range = 0.52359877559829882;
@@ -285,13 +284,10 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
   };
   // The correspondences in use: those of a child layer that disagree with its
   // joint get weight 0 once its parent is placed (the mean stays over all).
-  // The rotation search of a child (`searched`) never scores them: it turns
-  // the layer about that joint, where they cannot be met.
   std::vector<Correspondence> active = corrs;
-  std::vector<Correspondence> searched;  // what the rotation search of the current layer scores
+  std::vector<Correspondence> searched;  // what the rotation search of the current layer scores (see below)
   std::vector<char> placed(puppet.layers.size(), 0);
   for (int l : puppet.tree_order()) {
-    searched = active;
     const Layer& layer = puppet.layers[l];
     const ColorTarget& t = target_of(l);
     if (options.joint_consistency_px > 0 && layer.parent >= 0 && !layer.joints.empty()) {
@@ -312,13 +308,14 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         const double r = scale * (c.reference - j).norm(), d = (c.target - J).norm();
         total += c.weight;
         if (std::abs(d - r) > options.joint_consistency_px + options.joint_consistency_fraction * r)
-          drop.push_back(i), searched[i].weight = 0.0;
+          drop.push_back(i);
         else
           kept += c.weight;
       }
       if (kept >= 0.5 * total)
         for (std::size_t i : drop) active[i].weight = 0;
     }
+    searched = active;
     const LayerColorPoints& cp = points[l];
     const Eigen::VectorXd before = pose.layers[l];
     const int coarsest = options.coarsest_level < 0 ? t.levels() - 1 : std::min(options.coarsest_level, t.levels() - 1);
