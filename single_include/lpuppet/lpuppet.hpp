@@ -8756,7 +8756,6 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
   // The correspondences in use: those of a child layer that disagree with its
   // joint get weight 0 once its parent is placed (the mean stays over all).
   std::vector<Correspondence> active = corrs;
-  std::vector<Correspondence> searched;  // what the rotation search of the current layer scores (see below)
   std::vector<char> placed(puppet.layers.size(), 0);
   for (int l : puppet.tree_order()) {
     const Layer& layer = puppet.layers[l];
@@ -8786,7 +8785,6 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
       if (kept >= 0.5 * total)
         for (std::size_t i : drop) active[i].weight = 0;
     }
-    searched = active;
     const LayerColorPoints& cp = points[l];
     const Eigen::VectorXd before = pose.layers[l];
     const int coarsest = options.coarsest_level < 0 ? t.levels() - 1 : std::min(options.coarsest_level, t.levels() - 1);
@@ -8799,6 +8797,8 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         const Vec2d c = layer_pivot(layer, locators[l], pose.layers[l].data());
         std::vector<int> moved = {l};
         moved.insert(moved.end(), subtree[l].begin(), subtree[l].end());
+        std::vector<int> moved_index(puppet.layers.size(), -1);  // layer → its index in `moved`, −1: not moved
+        for (std::size_t i = 0; i < moved.size(); ++i) moved_index[moved[i]] = static_cast<int>(i);
         std::vector<Eigen::VectorXd> keep, best;
         std::vector<LayerColorPoints> search_points;
         // The search samples the blurred coarsest level (search_point_count).
@@ -8828,18 +8828,17 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
           pose.scale = scale;
           unexplained = unexplained_pixels(puppet, pose, moved, target);
         }
-        LabelImage shown_by_placed;
+        std::vector<Correspondence> searched = active;  // the matches the search scores
         if (options.search_skip_explained_matches) {
           // A match on a pixel that a placed layer shows is that layer's
           // (search_skip_explained_matches).
-          std::vector<int> unplaced = moved;
+          std::vector<int> unplaced;
           for (int m = 0; m < puppet.layer_count(); ++m)
-            if (!placed[static_cast<std::size_t>(m)] && std::find(moved.begin(), moved.end(), m) == moved.end())
-              unplaced.push_back(m);
+            if (!placed[static_cast<std::size_t>(m)]) unplaced.push_back(m);  // the moved layers among them
           pose.scale = scale;
-          shown_by_placed = explaining_layers(puppet, pose, unplaced, target);
+          const LabelImage shown_by_placed = explaining_layers(puppet, pose, unplaced, target);
           for (Correspondence& c : searched) {
-            if (c.weight <= 0 || std::find(moved.begin(), moved.end(), c.layer) == moved.end()) continue;
+            if (c.weight <= 0 || moved_index[static_cast<std::size_t>(c.layer)] < 0) continue;
             const int x = static_cast<int>(std::lround(c.target.x())), y = static_cast<int>(std::lround(c.target.y()));
             if (shown_by_placed.contains(x, y) && shown_by_placed(x, y) >= 0) c.weight = 0;
           }
@@ -8876,12 +8875,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
           for (std::size_t i = 1; i < moved.size(); ++i)
             if (puppet.layers[moved[i]].parent == l && !puppet.layers[moved[i]].joints.empty()) {
               std::vector<std::size_t> g = {i};
-              for (std::size_t k = 1; k < moved.size(); ++k)
-                for (int a = puppet.layers[moved[k]].parent; a >= 0; a = puppet.layers[a].parent)
-                  if (a == moved[i]) {
-                    g.push_back(k);
-                    break;
-                  }
+              for (int d : subtree[moved[i]]) g.push_back(static_cast<std::size_t>(moved_index[d]));
               groups.push_back(std::move(g));
             }
         std::vector<char> grouped(moved.size(), 0);

@@ -193,27 +193,9 @@ TEST_CASE("rotation search: an elbow bent far from the start is found by turning
     if (n > most) most = n, upper = parent, fore = l;
   }
   REQUIRE(upper >= 0);
-  // The error of the arm's visible pixels (the other layers put at the truth).
-  auto arm_error = [&](const Pose& p) {
-    Pose only_arm = truth;
-    only_arm.layers[upper] = p.layers[upper];
-    only_arm.layers[fore] = p.layers[fore];
-    only_arm.scale = p.scale;
-    double sum = 0;
-    long n = 0;
-    for (int l : {upper, fore}) {
-      const MeshLocator loc(puppet.layers[l].mesh);
-      for (int y = 0; y < puppet.height; ++y)
-        for (int x = 0; x < puppet.width; ++x) {
-          if (f1.validity(l, x, y) != TruthValidity::visible) continue;
-          const Vec2d q = apply_scale<double>(only_arm.scale, puppet.centroid,
-                                              skin_point<double>(puppet.layers[l], only_arm.layers[l].data(), loc.locate(Vec2d(x, y))));
-          sum += (q - Vec2d(f1.location[l](x, y, 0), f1.location[l](x, y, 1))).norm();
-          ++n;
-        }
-    }
-    return n ? sum / n : 0.0;
-  };
+  // The error of the arm's visible pixels.
+  const std::vector<int> arm = {upper, fore};
+  auto arm_error = [&](const Pose& p) { return visible_error(puppet, p, f1, Vec2d::Zero(), &arm).mean; };
   std::vector<Correspondence> others;
   for (const Correspondence& c : true_correspondences(puppet, f1, 30, 2))
     if (c.layer != upper && c.layer != fore) others.push_back(c);

@@ -27,10 +27,12 @@ struct PixelError {
 
 /// Where the fitted pose puts each reference pixel visible in the target,
 /// against the truth (plus `offset`: where the truth frame was pasted).
+/// @param only  optional: these layers alone (null: every layer)
 inline PixelError visible_error(const Puppet& p, const Pose& fit, const TruthFrame& f,
-                                const Vec2d& offset = Vec2d::Zero()) {
+                                const Vec2d& offset = Vec2d::Zero(), const std::vector<int>* only = nullptr) {
   PixelError e;
   for (int l = 0; l < p.layer_count(); ++l) {
+    if (only && std::find(only->begin(), only->end(), l) == only->end()) continue;
     const Layer& layer = p.layers[l];
     const MeshLocator loc(layer.mesh);
     for (int y = 0; y < p.height; ++y)
