@@ -8554,6 +8554,46 @@ inline void carry_child(const Layer& parent, const MeshLocator& parent_locator, 
   }
 }
 
+/// [choice] The global scale that the sparse matches tell: the mode of
+/// ‖p_i − p_j‖ / ‖q_i − q_j‖ over pairs of matches (q → p) of one layer whose
+/// reference points lie at least min_distance px apart. A layer moves nearly
+/// rigidly, so such a distance changes by the scale alone; wrong matches
+/// scatter the ratio, and the mode (the densest window of ±window in log)
+/// stands when at least min_support pairs and a tenth of all agree.
+/// @param corrs         sparse matches (weight ≤ 0: ignored)
+/// @param min_distance  px between the two reference points of a pair
+/// @param window        half width of the mode's window, in log of the ratio
+/// @param min_support   pairs the mode needs (and a tenth of all pairs)
+/// @param max_per_layer at most this many matches of a layer (every n-th)
+/// @return the scale, or 0 when the matches tell none
+inline double scale_from_matches(const std::vector<Correspondence>& corrs, double min_distance = 20.0,
+                                 double window = 0.03, int min_support = 30, int max_per_layer = 60) {
+  std::vector<std::vector<const Correspondence*>> by_layer;
+  for (const Correspondence& c : corrs) {
+    if (c.weight <= 0 || c.layer < 0) continue;
+    if (static_cast<int>(by_layer.size()) <= c.layer) by_layer.resize(static_cast<std::size_t>(c.layer) + 1);
+    by_layer[static_cast<std::size_t>(c.layer)].push_back(&c);
+  }
+  std::vector<double> log_ratio;
+  for (const auto& all : by_layer) {
+    const std::size_t step = std::max<std::size_t>(1, (all.size() + max_per_layer - 1) / std::max(1, max_per_layer));
+    for (std::size_t i = 0; i < all.size(); i += step)
+      for (std::size_t j = i + step; j < all.size(); j += step) {
+        const double dq = (all[i]->reference - all[j]->reference).norm(), dp = (all[i]->target - all[j]->target).norm();
+        if (dq >= min_distance && dp > 0) log_ratio.push_back(std::log(dp / dq));
+      }
+  }
+  if (static_cast<int>(log_ratio.size()) < min_support) return 0;
+  std::sort(log_ratio.begin(), log_ratio.end());
+  std::size_t best_lo = 0, best_n = 0;
+  for (std::size_t lo = 0, hi = 0; lo < log_ratio.size(); ++lo) {
+    while (hi < log_ratio.size() && log_ratio[hi] <= log_ratio[lo] + 2 * window) ++hi;
+    if (hi - lo > best_n) best_n = hi - lo, best_lo = lo;
+  }
+  if (static_cast<int>(best_n) < min_support || 10 * best_n < log_ratio.size()) return 0;
+  return std::exp(log_ratio[best_lo + best_n / 2]);  // the median of the densest window
+}
+
 /// τ_corrs E_corrs of one layer under a Cauchy loss of scale delta px (the rotation search's score).
 inline double correspondence_cost(const Puppet& puppet, int l, const MeshLocator& locator, const double* params,
                                   double scale, const std::vector<Correspondence>& corrs, double tau, double delta) {
@@ -8637,12 +8677,19 @@ struct DenseRegistrationOptions {
   /// Solve the global scale (SPEC §1). Colour alone cannot tell the root's
   /// scale (a shrunken root hides its occluded and boundary pixels), so [choice]:
   /// the scale starts from the ratio of the character's areas in the target and
-  /// in the current render, is held while the layers are solved one by one,
-  /// and is solved in the final joint refinement of all layers.
+  /// in the current render (or the sparse matches': match_scale_tolerance), is
+  /// held while the layers are solved one by one, and is solved in the final
+  /// joint refinement of all layers.
   bool solve_scale = true;
   /// Start the scale from the ratio of the character's areas (see solve_scale);
   /// false: from `start` (capture_pose does so after its first iteration).
   bool scale_from_areas = true;
+  /// [choice] Where the sparse matches tell a scale (scale_from_matches) that
+  /// differs from the ratio of areas by more than this (in log; 0: never),
+  /// start from the matches': a limb hidden in one frame and shown in the
+  /// next changes the area by its own, and the layers were then searched and
+  /// solved at a scale 10% off (the demo's frame 1 lost an arm so).
+  double match_scale_tolerance = 0.05;
   /// Before the coarsest level, try turning the layer about its joint (the
   /// root: about its centroid) by ±k·rotation_step up to ±rotation_range and
   /// start from the best [choice: two limbs of one colour make the colour
@@ -8727,6 +8774,12 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
     for (float m : target.mask[0].data) target_area += m;
     for (std::uint8_t a : current.alpha.data) render_area += a / 255.0;
     if (target_area > 0 && render_area > 0) scale = std::clamp(scale * std::sqrt(target_area / render_area), 0.25, 4.0);
+    // Where the matches tell a scale off the areas' by more than
+    // match_scale_tolerance, a part hidden in one pose and shown in the
+    // other has changed the area: start from the matches' instead.
+    const double matched = options.match_scale_tolerance > 0 ? scale_from_matches(corrs) : 0.0;
+    if (matched > 0 && std::abs(std::log(matched / scale)) > options.match_scale_tolerance)
+      scale = std::clamp(matched, 0.25, 4.0);
   }
   std::vector<MeshLocator> locators;
   locators.reserve(puppet.layers.size());

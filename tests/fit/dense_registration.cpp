@@ -87,6 +87,38 @@ TEST_CASE("with correspondences, articulated and mixed characters are recovered 
   }
 }
 
+TEST_CASE("scale_from_matches: the scale of layers moved rigidly, through half the matches wrong") {
+  // Three layers, each turned and moved its own way, the whole scaled by s;
+  // half of each layer's matches land anywhere in the frame.
+  std::mt19937_64 rng(5);
+  std::uniform_real_distribution<double> u(0, 1);
+  auto matches = [&](double s, double junk_fraction, int per_layer) {
+    std::vector<Correspondence> out;
+    for (int l = 0; l < 3; ++l) {
+      const double theta = 2 * u(rng) - 1;
+      const Vec2d t(100 * u(rng), 100 * u(rng));
+      for (int i = 0; i < per_layer; ++i) {
+        const Vec2d q(80 * l + 60 * u(rng), 100 + 120 * u(rng));
+        const Vec2d p = u(rng) < junk_fraction ? Vec2d(300 * u(rng), 400 * u(rng))
+                                               : Vec2d(s * rotate<double>(theta, q) + t);
+        out.push_back({l, q, p, 1.0});
+      }
+    }
+    return out;
+  };
+  for (double s : {0.8, 0.93, 1.0, 1.07, 1.3}) {
+    CHECK(scale_from_matches(matches(s, 0.0, 40)) == doctest::Approx(s).epsilon(1e-6));
+    CHECK(std::abs(scale_from_matches(matches(s, 0.5, 40)) - s) < 0.01 * s);
+  }
+  // Matches that tell nothing: all wrong, too few, or weighted out.
+  CHECK(scale_from_matches(matches(1.0, 1.0, 60)) == 0.0);
+  CHECK(scale_from_matches(matches(1.0, 0.0, 3)) == 0.0);
+  std::vector<Correspondence> out = matches(1.1, 0.0, 40);
+  for (Correspondence& c : out) c.weight = 0;
+  CHECK(scale_from_matches(out) == 0.0);
+  CHECK(scale_from_matches({}) == 0.0);
+}
+
 TEST_CASE("turn_layer turns a layer's skinned shape about a point") {
   const GeneratedCharacter gc = make_character(CharacterKind::mixed, 2);
   const Puppet puppet = gc.built_puppet();
