@@ -8725,6 +8725,16 @@ struct DenseRegistrationOptions {
   /// [choice] At most about this many colour points a layer in the search
   /// (every n-th; 0: all): it scores the blurred coarsest level.
   int search_point_count = 400;
+  /// [choice] The search keeps up to this many placements (1: its best
+  /// only): those of distinct angles (search_candidate_separation apart)
+  /// whose score is within search_candidate_margin · |best| of the best.
+  /// Each is solved coarse to fine, and the one that scores best on the
+  /// finest level (the same score: colour − coverage + matches) is kept. The
+  /// coarse score is on a knife edge between two modes (8-bit rounding of
+  /// the same frame flipped it); the solved, sharp score tells them apart.
+  int search_candidates = 3;
+  double search_candidate_margin = 0.25;
+  double search_candidate_separation = 0.52359877559829882;  ///< 30°
   /// Carry each child along with its parent once the parent is solved (carry_child).
   bool carry_children = true;
   /// [choice] On a blurred level k the colour term uses 1 in 4^k of the layer's
@@ -8840,6 +8850,41 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
     }
     const LayerColorPoints& cp = points[l];
     const Eigen::VectorXd before = pose.layers[l];
+    // One coarse-to-fine step of the layer: solve it on `level` (false: nothing to solve).
+    auto solve_at = [&](int level) {
+      Problem problem;
+      double* params = pose.layers[l].data();
+      problem.add_parameter_block(params, layer.parameter_count());
+      problem.add_parameter_block(&scale, 1);
+      if (options.tau_color > 0)
+        add_color_residuals(problem, puppet, at_level(cp, level), params, &scale, t, options.tau_color, level);
+      if (options.tau_corrs > 0)
+        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, active, options.tau_corrs,
+                                     options.correspondence_loss_px);
+      if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
+      if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0) {
+        double* parent_params = pose.layers[layer.parent].data();
+        add_joint_residuals(problem, puppet, l, parent_params, params, options.tau_joint);
+        problem.set_parameter_block_constant(parent_params);
+      }
+      problem.set_parameter_block_constant(&scale);
+      if (problem.residual_blocks().empty()) return false;
+      SolverOptions so = options.solver;
+      if (layer.handle_count() > 1) {
+        // Reject a step that inverts a face (SPEC §2.2).
+        so.step_check = [&layer, params] {
+          Eigen::Matrix<double, Eigen::Dynamic, 2> V;
+          skin_vertices<double>(layer, params, V);
+          return no_inverted_face(layer, V);
+        };
+      }
+      const SolverSummary s = solve(so, problem);
+      if (report) {
+        report->layers[l] = s;
+        ++report->solves;
+      }
+      return true;
+    };
     const int coarsest = options.coarsest_level < 0 ? t.levels() - 1 : std::min(options.coarsest_level, t.levels() - 1);
     for (int level = coarsest; level >= 0; --level) {
       const double range = layer.parent < 0 ? options.root_rotation_range : options.rotation_range;
@@ -8906,10 +8951,10 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         const int circle_steps = static_cast<int>(std::floor(2 * 3.14159265358979323846 / options.rotation_step + 1e-9));
         const int rest_steps = unbent ? circle_steps : 0;
         // The score of moved layer i where it is now: colour − coverage + matches.
-        auto score = [&](std::size_t i) {
+        auto score_at = [&](std::size_t i, int at) {
           const int m = moved[i];
           const ColorTarget& tm = target_of(m);
-          const int lv = std::min(level, tm.levels() - 1);
+          const int lv = std::min(at, tm.levels() - 1);
           double v = 0;
           if (options.tau_color > 0)
             v += color_cost(puppet, search_points[i], pose.layers[m].data(), scale, tm, options.tau_color, lv);
@@ -8921,6 +8966,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
                                      options.search_loss_px);
           return v;
         };
+        auto score = [&](std::size_t i) { return score_at(i, level); };
         // Below a non-root layer, each child group is turned to its best
         // angle for every angle of the layer (search_nested).
         std::vector<std::vector<std::size_t>> groups;  // per direct child: its indices in `moved`
@@ -8934,6 +8980,13 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         std::vector<char> grouped(moved.size(), 0);
         for (const auto& g : groups)
           for (std::size_t i : g) grouped[i] = 1;
+        struct Candidate {
+          double cost;
+          double phi;
+          bool rest;
+          std::vector<Eigen::VectorXd> placement;
+        };
+        std::vector<Candidate> tried;
         for (int k = 0; k <= 2 * steps + rest_steps; ++k) {
           const bool rest = k > 2 * steps;
           const double phi = rest ? (k - 2 * steps - 1) * options.rotation_step
@@ -8983,46 +9036,65 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
             best_cost = cost;
             for (std::size_t i = 0; i < moved.size(); ++i) best[i] = pose.layers[moved[i]];
           }
+          if (options.search_candidates > 1) {
+            std::vector<Eigen::VectorXd> at;
+            for (int m : moved) at.push_back(pose.layers[m]);
+            tried.push_back({cost, phi, rest, std::move(at)});
+          }
         }
-        for (std::size_t i = 0; i < moved.size(); ++i) pose.layers[moved[i]] = best[i];
-        if (hidden_at_start && best[0] != keep[0]) {
-          // It turned out of hiding: its colour points are those visible now.
+        // The candidates: the best, then those of distinct angles within the margin (search_candidates).
+        std::vector<const Candidate*> chosen;
+        if (options.search_candidates > 1 && std::isfinite(best_cost)) {
+          std::vector<const Candidate*> order;
+          for (const Candidate& cd : tried) order.push_back(&cd);
+          std::stable_sort(order.begin(), order.end(), [](const Candidate* a, const Candidate* b) { return a->cost < b->cost; });
+          const double limit = best_cost + options.search_candidate_margin * std::abs(best_cost);
+          for (const Candidate* cd : order) {
+            if (static_cast<int>(chosen.size()) >= options.search_candidates || cd->cost > limit) break;
+            bool distinct = true;
+            for (const Candidate* o : chosen) {
+              const double d = std::remainder(cd->phi - o->phi, 2 * 3.14159265358979323846);
+              distinct = distinct && (cd->rest != o->rest || std::abs(d) >= options.search_candidate_separation);
+            }
+            if (distinct) chosen.push_back(cd);
+          }
+        }
+        // It turned out of hiding: its colour points are those visible now.
+        auto refresh_points = [&] {
+          if (!hidden_at_start || pose.layers[moved[0]] == keep[0]) return;
           pose.scale = scale;
           const Rendering now = render(puppet, pose, RenderOptions{target.width(), target.height()});
           for (int m : moved) points[m] = color_points(puppet, m, locators[m], visible_reference_pixels(puppet, pose, m, now, locators[m]));
-        }
-      }
-      Problem problem;
-      double* params = pose.layers[l].data();
-      problem.add_parameter_block(params, layer.parameter_count());
-      problem.add_parameter_block(&scale, 1);
-      if (options.tau_color > 0)
-        add_color_residuals(problem, puppet, at_level(cp, level), params, &scale, t, options.tau_color, level);
-      if (options.tau_corrs > 0)
-        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, active, options.tau_corrs,
-                                     options.correspondence_loss_px);
-      if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
-      if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0) {
-        double* parent_params = pose.layers[layer.parent].data();
-        add_joint_residuals(problem, puppet, l, parent_params, params, options.tau_joint);
-        problem.set_parameter_block_constant(parent_params);
-      }
-      problem.set_parameter_block_constant(&scale);
-      if (problem.residual_blocks().empty()) break;
-      SolverOptions so = options.solver;
-      if (layer.handle_count() > 1) {
-        // Reject a step that inverts a face (SPEC §2.2).
-        so.step_check = [&layer, params] {
-          Eigen::Matrix<double, Eigen::Dynamic, 2> V;
-          skin_vertices<double>(layer, params, V);
-          return no_inverted_face(layer, V);
         };
+        if (chosen.size() > 1) {
+          // Solve each candidate coarse to fine; keep the one the finest level scores best.
+          const std::vector<LayerColorPoints> points_before = [&] {
+            std::vector<LayerColorPoints> v;
+            for (int m : moved) v.push_back(points[m]);
+            return v;
+          }();
+          double best_final = std::numeric_limits<double>::infinity();
+          std::vector<Eigen::VectorXd> best_solved = best;
+          std::vector<LayerColorPoints> best_points = points_before;
+          for (const Candidate* cd : chosen) {
+            for (std::size_t i = 0; i < moved.size(); ++i) pose.layers[moved[i]] = cd->placement[i], points[moved[i]] = points_before[i];
+            refresh_points();
+            for (int lv = level; lv >= 0; --lv)
+              if (!solve_at(lv)) break;
+            double final_cost = 0;
+            for (std::size_t i = 0; i < moved.size(); ++i) final_cost += score_at(i, 0);
+            if (final_cost < best_final) {
+              best_final = final_cost;
+              for (std::size_t i = 0; i < moved.size(); ++i) best_solved[i] = pose.layers[moved[i]], best_points[i] = points[moved[i]];
+            }
+          }
+          for (std::size_t i = 0; i < moved.size(); ++i) pose.layers[moved[i]] = best_solved[i], points[moved[i]] = best_points[i];
+          break;  // every level of the layer is solved
+        }
+        for (std::size_t i = 0; i < moved.size(); ++i) pose.layers[moved[i]] = best[i];
+        refresh_points();
       }
-      const SolverSummary s = solve(so, problem);
-      if (report) {
-        report->layers[l] = s;
-        ++report->solves;
-      }
+      if (!solve_at(level)) break;
     }
     placed[static_cast<std::size_t>(l)] = 1;
     if (options.carry_children)
@@ -9202,6 +9274,13 @@ struct CaptureOptions {
   double correspondence_loss_px = 5;
   /// [choice] Below this confidence the fit is tried again (capture_pose); 0: never.
   double retry_below_confidence = 0.75;
+  /// [choice] Retries also fit by colour alone, without the sparse matches
+  /// (from `start` first, and from the reference last; capture_pose): where
+  /// the layers have little texture the matches point anywhere
+  /// (bench_accuracy, low-texture: 9.45 → 2.51 px mean), and on a character
+  /// stretched far from its drawing the matches of a flat region land where
+  /// the vote's similarity transforms would put it unstretched.
+  bool retry_without_correspondences = true;
   /// [choice] Iterations of each retry; the retry that wins is then run on
   /// from where it stopped (a doubtful frame costs about one fit more, not three).
   int retry_iterations = 3;
@@ -9364,8 +9443,10 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 
 /// Fits the puppet, from `start`, to one frame (SPEC §2).
 /// [choice] A fit whose confidence is below options.retry_below_confidence is
-/// tried again with plain squares on the correspondences and, if it did not
-/// start there, from the reference pose, each for retry_iterations; a retry
+/// tried again, each for retry_iterations, until one is confident: from
+/// `start` by colour alone (retry_without_correspondences) and with plain
+/// squares on the correspondences; then, if it did not start there, from the
+/// reference pose as the first fit, with plain squares and by colour alone; a retry
 /// more confident than the first fit is run on to max_iterations, and the most
 /// confident fit is returned.
 /// @param puppet    a built puppet
@@ -9380,12 +9461,18 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
   std::vector<std::pair<Pose, CaptureOptions>> tries;
   CaptureOptions plain = options;
   plain.correspondence_loss_px = 0;
+  CaptureOptions colour_alone = options;
+  colour_alone.use_correspondences = false;
+  if (options.retry_without_correspondences && options.use_correspondences) tries.emplace_back(start, colour_alone);
   if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);
   const Pose reference = Pose::reference(puppet);
   bool at_reference = true;
   for (std::size_t l = 0; l < start.layers.size(); ++l)
     at_reference = at_reference && start.layers[l].isZero() && start.scale == 1.0;
-  if (!at_reference) tries.emplace_back(reference, options), tries.emplace_back(reference, plain);
+  if (!at_reference) {
+    tries.emplace_back(reference, options), tries.emplace_back(reference, plain);
+    if (options.retry_without_correspondences && options.use_correspondences) tries.emplace_back(reference, colour_alone);
+  }
   int attempts = 1;
   const CaptureOptions* winner = nullptr;  // options of the best retry, if one beats the first fit
   for (const auto& [s, o] : tries) {

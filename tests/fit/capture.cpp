@@ -12,6 +12,7 @@
 #include <lpuppet/synth/posing.hpp>
 #include <random>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "../support/fit_truth.hpp"
@@ -87,6 +88,62 @@ TEST_CASE("capture_pose: an articulated character at random poses (limbs within 
                              << " layers of >= 200 px: " << mean_iou);
   CHECK(mean_error <= 1.5);
   CHECK(mean_iou >= 0.9);
+}
+
+TEST_CASE("capture_pose: the rotation search's runners-up, solved, find a mostly hidden leg its best loses") {
+  // bench_accuracy's occlusion seed 4, frame 0, from the reference (no
+  // retries): the right leg shows 606 px. The coarse search's best angle for
+  // it lost it ~100 px away; among the search_candidates (solved coarse to
+  // fine, scored on the finest level) the true one wins.
+  const GeneratedCharacter& gc = test::character(CharacterKind::occlusion, 4);
+  const Puppet& puppet = test::built(CharacterKind::occlusion, 4);
+  const TruthFrame f = render_truth(gc.truth, random_sequence(gc.truth, 1004, 1)[0], &puppet);
+  int leg = -1;
+  for (int l = 0; l < puppet.layer_count(); ++l)
+    if (puppet.layers[l].name == "leg_r") leg = l;
+  REQUIRE(leg >= 0);
+  const std::vector<int> only = {leg};
+  auto leg_error = [&](int candidates) {
+    CaptureOptions o;
+    o.retry_below_confidence = 0;
+    o.dense.search_candidates = candidates;
+    const CaptureResult r = capture_pose(puppet, Pose::reference(puppet), test::target_of(f), o);
+    return std::pair(test::visible_error(puppet, r.pose, f, Vec2d::Zero(), &only).mean,
+                     test::visible_error(puppet, r.pose, f).mean);
+  };
+  const auto [one_leg, one_all] = leg_error(1);
+  const auto [three_leg, three_all] = leg_error(3);
+  MESSAGE("leg_r error (px) with the best only: " << one_leg << " (all layers " << one_all << "); with 3 candidates: "
+                                                  << three_leg << " (all layers " << three_all << ")");
+  // Measured: 97.7 (4.68) and 0.28 (0.32).
+  CHECK(one_leg > 20.0);
+  CHECK(three_leg < 2.0);
+  CHECK(three_all < 1.0);
+}
+
+TEST_CASE("capture_pose: a doubtful fit is retried by colour alone, which wins where the matches mislead") {
+  // bench_accuracy's low-texture seed 3, frame 0, from the reference: flat
+  // limbs give matches that point anywhere, and the fit with them loses a
+  // limb. The retry without them is more confident and right.
+  const GeneratedCharacter& gc = test::character(CharacterKind::low_texture, 3);
+  const Puppet& puppet = test::built(CharacterKind::low_texture, 3);
+  const TruthFrame f = render_truth(gc.truth, random_sequence(gc.truth, 1003, 1)[0], &puppet);
+  auto fit = [&](bool colour_retry) {
+    CaptureOptions o;
+    o.retry_without_correspondences = colour_retry;
+    return capture_pose(puppet, Pose::reference(puppet), test::target_of(f), o);
+  };
+  const CaptureResult without = fit(false), with = fit(true);
+  const double e_without = test::visible_error(puppet, without.pose, f).mean;
+  const double e_with = test::visible_error(puppet, with.pose, f).mean;
+  MESSAGE("error (px) without the colour-alone retry " << e_without << " (confidence " << without.confidence << ", "
+          << without.attempts << " attempts); with it " << e_with << " (confidence " << with.confidence << ", "
+          << with.attempts << " attempts)");
+  // Measured: 15.3 px (confidence 0.66, 2 attempts) and 2.4 px (0.78, 2 attempts).
+  CHECK(e_without > 8.0);
+  CHECK(e_with < 4.0);
+  CHECK(with.attempts >= 2);
+  CHECK(with.confidence > without.confidence);
 }
 
 TEST_CASE("capture_pose: the labelled correspondence sends each labelled pixel to its reference point") {

@@ -80,6 +80,13 @@ struct CaptureOptions {
   double correspondence_loss_px = 5;
   /// [choice] Below this confidence the fit is tried again (capture_pose); 0: never.
   double retry_below_confidence = 0.75;
+  /// [choice] Retries also fit by colour alone, without the sparse matches
+  /// (from `start` first, and from the reference last; capture_pose): where
+  /// the layers have little texture the matches point anywhere
+  /// (bench_accuracy, low-texture: 9.45 → 2.51 px mean), and on a character
+  /// stretched far from its drawing the matches of a flat region land where
+  /// the vote's similarity transforms would put it unstretched.
+  bool retry_without_correspondences = true;
   /// [choice] Iterations of each retry; the retry that wins is then run on
   /// from where it stopped (a doubtful frame costs about one fit more, not three).
   int retry_iterations = 3;
@@ -242,8 +249,10 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 
 /// Fits the puppet, from `start`, to one frame (SPEC §2).
 /// [choice] A fit whose confidence is below options.retry_below_confidence is
-/// tried again with plain squares on the correspondences and, if it did not
-/// start there, from the reference pose, each for retry_iterations; a retry
+/// tried again, each for retry_iterations, until one is confident: from
+/// `start` by colour alone (retry_without_correspondences) and with plain
+/// squares on the correspondences; then, if it did not start there, from the
+/// reference pose as the first fit, with plain squares and by colour alone; a retry
 /// more confident than the first fit is run on to max_iterations, and the most
 /// confident fit is returned.
 /// @param puppet    a built puppet
@@ -258,12 +267,18 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
   std::vector<std::pair<Pose, CaptureOptions>> tries;
   CaptureOptions plain = options;
   plain.correspondence_loss_px = 0;
+  CaptureOptions colour_alone = options;
+  colour_alone.use_correspondences = false;
+  if (options.retry_without_correspondences && options.use_correspondences) tries.emplace_back(start, colour_alone);
   if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);
   const Pose reference = Pose::reference(puppet);
   bool at_reference = true;
   for (std::size_t l = 0; l < start.layers.size(); ++l)
     at_reference = at_reference && start.layers[l].isZero() && start.scale == 1.0;
-  if (!at_reference) tries.emplace_back(reference, options), tries.emplace_back(reference, plain);
+  if (!at_reference) {
+    tries.emplace_back(reference, options), tries.emplace_back(reference, plain);
+    if (options.retry_without_correspondences && options.use_correspondences) tries.emplace_back(reference, colour_alone);
+  }
   int attempts = 1;
   const CaptureOptions* winner = nullptr;  // options of the best retry, if one beats the first fit
   for (const auto& [s, o] : tries) {
