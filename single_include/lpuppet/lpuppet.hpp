@@ -8692,8 +8692,9 @@ struct DenseRegistrationOptions {
   double match_scale_tolerance = 0.05;
   /// Before the coarsest level, try turning the layer about its joint (the
   /// root: about its centroid) by ±k·rotation_step up to ±rotation_range and
-  /// start from the best [choice: two limbs of one colour make the colour
-  /// energy bimodal, and its coarse levels alone do not always pick the right mode].
+  /// start from the best, or from the best of search_candidates once each is
+  /// solved [choice: two limbs of one colour make the colour energy bimodal,
+  /// and its coarse levels alone do not always pick the right mode].
   /// The search scores the colour term plus the layer's correspondences under
   /// a Cauchy loss (scale search_loss_px). It runs for a layer hidden at the
   /// start too. Ranges: the whole circle for a child layer (limbs turn
