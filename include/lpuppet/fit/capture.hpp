@@ -269,7 +269,8 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
   plain.correspondence_loss_px = 0;
   CaptureOptions colour_alone = options;
   colour_alone.use_correspondences = false;
-  if (options.retry_without_correspondences && options.use_correspondences) tries.emplace_back(start, colour_alone);
+  const bool colour_retry = options.retry_without_correspondences && options.use_correspondences;
+  if (colour_retry) tries.emplace_back(start, colour_alone);
   if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);
   const Pose reference = Pose::reference(puppet);
   bool at_reference = true;
@@ -277,7 +278,7 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
     at_reference = at_reference && start.layers[l].isZero() && start.scale == 1.0;
   if (!at_reference) {
     tries.emplace_back(reference, options), tries.emplace_back(reference, plain);
-    if (options.retry_without_correspondences && options.use_correspondences) tries.emplace_back(reference, colour_alone);
+    if (colour_retry) tries.emplace_back(reference, colour_alone);
   }
   int attempts = 1;
   const CaptureOptions* winner = nullptr;  // options of the best retry, if one beats the first fit

@@ -598,11 +598,8 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
         };
         if (chosen.size() > 1) {
           // Solve each candidate coarse to fine; keep the one the finest level scores best.
-          const std::vector<LayerColorPoints> points_before = [&] {
-            std::vector<LayerColorPoints> v;
-            for (int m : moved) v.push_back(points[m]);
-            return v;
-          }();
+          std::vector<LayerColorPoints> points_before;
+          for (int m : moved) points_before.push_back(points[m]);
           double best_final = std::numeric_limits<double>::infinity();
           std::vector<Eigen::VectorXd> best_solved = best;
           std::vector<LayerColorPoints> best_points = points_before;
