@@ -8751,11 +8751,17 @@ struct DenseRegistrationOptions {
   /// After the layer-by-layer pass, refine all layers and the scale together
   /// on the finest level (the same energy, every block free).
   bool joint_refinement = true;
+  /// [choice] Each solve stops when the cost changes by less than 1e-5 of
+  /// itself (or the step by 1e-5 of the parameters): the loop of SPEC §2
+  /// solves again with new matches, masks and τ_color, so the last digits of
+  /// one solve are not worth their iterations. Against 1e-7 (bench_accuracy,
+  /// 5 seeds × 6 frames a kind): 10–35 % less time a frame, the same errors
+  /// but where a frame's retries took another path.
   SolverOptions solver = [] {
     SolverOptions o;
     o.max_iterations = 30;
-    o.function_tolerance = 1e-7;
-    o.parameter_tolerance = 1e-7;
+    o.function_tolerance = 1e-5;
+    o.parameter_tolerance = 1e-5;
     return o;
   }();
 };
