@@ -7301,14 +7301,15 @@ inline std::vector<std::uint8_t> boundary_band(int nodes, const std::vector<int>
 /// and is always free in the graph cut.
 ///
 /// Measured on generated characters registered at their true pose
-/// (tests/segment/layers.cpp): 97.6–99.7 % of the character pixels right,
-/// IoU ≥ 0.97 for most layers; what is lost is within n px of the layer
+/// (tests/segment/layers.cpp): 98.3–99.8 % of the character pixels right,
+/// IoU ≥ 0.97 for most layers; what is lost is within a few px of the layer
 /// boundaries, mostly outline pixels of a layer behind given to the one in
 /// front (the windows of Eq. 12 blur the confidences over n px and Eq. 11
-/// favours the nearer layer), and thin slivers of layers behind. The
-/// pairwise term helps when the registration is off (outline pixels 0.76
-/// right instead of 0.66 at 3 px / 2° off); its contour factor does not help
-/// on these characters. About 30 ms on one core for 300×400 px and 8 layers.
+/// favours the nearer layer), and thin slivers of layers behind, which show
+/// little but their outline, of the same colour as the front layer's (the
+/// smallest back layers: IoU 0.77–0.82). The pairwise term helps when the
+/// registration is off (outline pixels 0.74 right instead of 0.65 at
+/// 3 px / 2° off); its contour factor does not help on these characters. About 30 ms on one core for 300×400 px and 8 layers.
 ///
 /// Conventions (SPEC §1): pixel centres at integer coordinates, colours in
 /// [0, 1], a layer's reference points are its opaque pixels (alpha ≥ 128),
@@ -7326,6 +7327,19 @@ struct LayerSegmentationOptions {
   /// within n px of p. [choice] The window is the (2n+1)² square around p
   /// (summed by integral images), not the disc ‖P(Θ,q) − p‖ ≤ n.
   int window = 5;
+  /// [choice] σ (px) of a Gaussian weight g(dx) g(dy), g(d) = exp(−d²/(2σ²)),
+  /// on the offset (dx, dy) from p of each point and empty of the window: the
+  /// points that land at p count most ("p and its immediate surroundings",
+  /// paper §4.3). 0 (or less): every point of the window alike, the mean of
+  /// SPEC §2.3. With the plain mean a front layer (Eq. 11) takes the pixels
+  /// of a layer behind it within about a pixel of its edge, and the thin
+  /// slivers a back layer shows beside it. Measured at the true pose
+  /// (tests/segment): pixel accuracy 0.985 → 0.989, the IoU of the smallest
+  /// back layers 0.68 → 0.82 and 0.74 → 0.77, soft masks adding 3.5x → 2.6x
+  /// the mislabelled area; at a pose off by ±3 px and ±2°, accuracy 0.968 →
+  /// 0.965 (the reach is the same n, the weight nearer p). In the fit
+  /// (bench_accuracy): label IoU +0.01 to +0.016 on every kind.
+  double window_sigma = 1.5;
   /// [choice, from the paper's "correlating empty and non-empty pixels
   /// receive a maximum difference penalty"] A character pixel of the target
   /// that the posed opaque part of layer l does not cover counts, in the
@@ -7521,6 +7535,52 @@ struct BoxSum {
   }
 };
 
+/// Window sums weighted by a Gaussian of the offset: out(x, y) = Σ over the
+/// (2n+1)² square around (x, y) of g(dx) g(dy) in(x + dx, y + dy),
+/// g(d) = exp(−d²/(2σ²)), `in` zero outside [x0, x1] × [y0, y1]; separable,
+/// for (x, y) in that region.
+struct GaussianWindowSum {
+  std::vector<double> kernel, in, rows, cols;
+  int x0 = 0, y0 = 0, w = 0, h = 0, n = 0;
+
+  template <class Get>
+  void build(int rx0, int ry0, int rx1, int ry1, int radius, double sigma, Get&& get) {
+    x0 = rx0;
+    y0 = ry0;
+    w = rx1 - rx0 + 1;
+    h = ry1 - ry0 + 1;
+    n = radius;
+    kernel.resize(static_cast<std::size_t>(2 * n + 1));
+    for (int d = -n; d <= n; ++d) kernel[static_cast<std::size_t>(d + n)] = std::exp(-0.5 * d * d / (sigma * sigma));
+    const std::size_t size = static_cast<std::size_t>(w) * static_cast<std::size_t>(h);
+    in.resize(size);
+    rows.assign(size, 0.0);
+    cols.assign(size, 0.0);
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x) in[static_cast<std::size_t>(y) * w + x] = get(x0 + x, y0 + y);
+    for (int y = 0; y < h; ++y) {
+      const double* src = in.data() + static_cast<std::size_t>(y) * w;
+      double* dst = rows.data() + static_cast<std::size_t>(y) * w;
+      for (int x = 0; x < w; ++x) {
+        double acc = 0;
+        for (int d = std::max(-n, -x); d <= std::min(n, w - 1 - x); ++d)
+          acc += kernel[static_cast<std::size_t>(d + n)] * src[x + d];
+        dst[x] = acc;
+      }
+    }
+    for (int y = 0; y < h; ++y) {
+      double* dst = cols.data() + static_cast<std::size_t>(y) * w;
+      for (int d = std::max(-n, -y); d <= std::min(n, h - 1 - y); ++d) {
+        const double k = kernel[static_cast<std::size_t>(d + n)];
+        const double* src = rows.data() + static_cast<std::size_t>(y + d) * w;
+        for (int x = 0; x < w; ++x) dst[x] += k * src[x];
+      }
+    }
+  }
+  /// The weighted sum around (x, y), a pixel of the region.
+  double at(int x, int y) const { return cols[static_cast<std::size_t>(y - y0) * w + (x - x0)]; }
+};
+
 /// One character pixel's neighbours: the offsets (dx, dy) with 0 < dx² + dy² ≤ r²,
 /// the half (dy > 0, or dy = 0 and dx > 0) that lists each pair once.
 inline std::vector<std::array<int, 2>> half_disc(double radius) {
@@ -7560,7 +7620,9 @@ inline void unary_at(const std::vector<ImageF>& confidence, const std::vector<in
 /// point of l lands on) counts as one point with d = 1.
 /// c_l = 0 where no point of l lands within the window and on the
 /// background (mask < 128). Each point's d is
-/// splatted into per-layer sum and count images, then box-filtered.
+/// splatted into per-layer sum and count images, then box-filtered (or, with
+/// options.window_sigma > 0, filtered by the truncated Gaussian: a weighted
+/// mean).
 /// @param rgb   W×H×3 target, [0, 1]
 /// @param mask  W×H target character mask (≥ 128: character)
 /// @return one W×H×1 image per layer
@@ -7575,6 +7637,7 @@ inline std::vector<ImageF> layer_confidences(const Puppet& puppet, const Pose& p
   out.reserve(puppet.layers.size());
   std::vector<float> sum(static_cast<std::size_t>(W) * H), cnt(static_cast<std::size_t>(W) * H);
   detail::segment::BoxSum box_sum, box_cnt;
+  detail::segment::GaussianWindowSum gauss_sum, gauss_cnt;
   const double inv_sqrt3 = 1.0 / std::sqrt(3.0);
   // Coverage of the target by each layer's posed opaque part (for the empties).
   std::vector<std::uint8_t> covered;
@@ -7630,15 +7693,23 @@ inline std::vector<ImageF> layer_confidences(const Puppet& puppet, const Pose& p
             }
           }
       }
-      box_sum.build(rx0, ry0, rx1, ry1, [&](int x, int y) { return double(sum[static_cast<std::size_t>(y) * W + x]); });
-      box_cnt.build(rx0, ry0, rx1, ry1, [&](int x, int y) { return double(cnt[static_cast<std::size_t>(y) * W + x]); });
+      auto sum_at = [&](int x, int y) { return double(sum[static_cast<std::size_t>(y) * W + x]); };
+      auto cnt_at = [&](int x, int y) { return double(cnt[static_cast<std::size_t>(y) * W + x]); };
+      const bool weighted = options.window_sigma > 0;
+      if (weighted) {
+        gauss_sum.build(rx0, ry0, rx1, ry1, n, options.window_sigma, sum_at);
+        gauss_cnt.build(rx0, ry0, rx1, ry1, n, options.window_sigma, cnt_at);
+      } else {
+        box_sum.build(rx0, ry0, rx1, ry1, sum_at);
+        box_cnt.build(rx0, ry0, rx1, ry1, cnt_at);
+      }
       // A window with empties but no point of l has the mean 1: c = 0 as required.
       for (int y = ey0; y <= ey1; ++y)
         for (int x = ex0; x <= ex1; ++x) {
           if (mask(x, y) < 128) continue;
-          const double c = box_cnt.sum(x - n, y - n, x + n, y + n);
+          const double c = weighted ? gauss_cnt.at(x, y) : box_cnt.sum(x - n, y - n, x + n, y + n);
           if (c <= 0) continue;
-          const double s = box_sum.sum(x - n, y - n, x + n, y + n);
+          const double s = weighted ? gauss_sum.at(x, y) : box_sum.sum(x - n, y - n, x + n, y + n);
           conf(x, y) = static_cast<float>(std::clamp(1.0 - s / c, 0.0, 1.0));
         }
     }
