@@ -19,11 +19,12 @@
 ///
 /// Measured on generated characters (tests/segment/soft_masks.cpp): at the
 /// true pose the masks hold about two thirds of the pixels the hard labels
-/// got wrong, at a pose 3 px / 2° off about a third, and they add about 3.5
-/// times the mislabelled area (mostly doubtful but correct pixels along every
-/// label boundary): SPEC §2.4's "at most twice" is not reached with its
-/// constants, the window of Eq. 12 making every pixel within a few px of a
-/// boundary doubtful.
+/// got wrong, at a pose 3 px / 2° off about a quarter, and they add about 2.5
+/// times the mislabelled area (2.6x and 2.5x; 3.5x with the plain window of
+/// Eq. 12, LayerSegmentationOptions::window_sigma = 0), mostly doubtful but
+/// correct pixels along every label boundary: SPEC §2.4's "at most twice" is
+/// not reached with its constants, the window of Eq. 12 making every pixel
+/// within a few px of a boundary doubtful.
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
