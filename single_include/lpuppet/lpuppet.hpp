@@ -9321,6 +9321,15 @@ struct CaptureOptions {
   /// tenth of a pixel an iteration as colour gains weight over ARAP, and a
   /// frame would otherwise always take 12 iterations.
   double settled_px = 0.25;
+  /// [choice] Once the matches and soft masks are held, an iteration whose
+  /// visible vertices (as converge_on_visible_vertices) move less than this
+  /// on average also ends the loop (0: off). A limb or tail that its soft
+  /// mask holds back creeps out a pixel or two an iteration while the rest
+  /// is still; settled_px, a maximum, waits for it to 12 iterations.
+  /// Measured (bench_accuracy, 5 seeds × 6 frames a kind, against 0): mixed
+  /// 1.21 → 1.12 px and a median of 2.50 → 1.42 s a frame (8 → 4
+  /// iterations), the other kinds within 0.01 px and 10–20 % faster.
+  double settled_mean_px = 0.1;
   double tau_color_per_iteration = 3; ///< τ_color = 3·it (SPEC §2.2)
   /// Coarse-to-fine levels of the first iteration (1 + blurred copies, σ = 2^k);
   /// later iterations start near the answer and use `refine_levels`.
@@ -9439,6 +9448,27 @@ inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose&
       m = std::max(m, (va[l].row(i) - vb[l].row(i)).norm());
     }
   return m;
+}
+
+/// The mean distance the posed vertices moved between two poses, over the
+/// vertices max_vertex_motion counts (all, or those visible in `visible_in`);
+/// 0 where none counts.
+inline double mean_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b,
+                                 const LabelImage* visible_in = nullptr) {
+  const std::vector<Eigen::MatrixX2d> va = posed_vertices(puppet, a), vb = posed_vertices(puppet, b);
+  double sum = 0;
+  long n = 0;
+  for (std::size_t l = 0; l < va.size(); ++l)
+    for (Eigen::Index i = 0; i < va[l].rows(); ++i) {
+      if (visible_in) {
+        const int x = static_cast<int>(std::lround(vb[l](i, 0))), y = static_cast<int>(std::lround(vb[l](i, 1)));
+        if (x < 0 || y < 0 || x >= visible_in->width || y >= visible_in->height) continue;
+        if ((*visible_in)(x, y) != static_cast<int>(l)) continue;
+      }
+      sum += (va[l].row(i) - vb[l].row(i)).norm();
+      ++n;
+    }
+  return n ? sum / static_cast<double>(n) : 0.0;
 }
 
 inline double mask_iou(const Mask& a, const Mask& b) {
@@ -9675,7 +9705,11 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
     }
     const bool held = !rematch;
     if (moved < options.rematch_until_px) rematch = false;
-    if (moved < options.convergence_px || (held && moved < options.settled_px)) {
+    const bool settled_on_average =
+        held && options.settled_mean_px > 0 &&
+        mean_vertex_motion(puppet, before, pose, options.converge_on_visible_vertices ? &seg.labels : nullptr) <
+            options.settled_mean_px;
+    if (moved < options.convergence_px || (held && moved < options.settled_px) || settled_on_average) {
       out.converged = true;
       break;
     }

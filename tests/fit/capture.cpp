@@ -196,7 +196,7 @@ TEST_CASE("capture_pose: confidence is higher for a frame of the puppet's own ch
   CHECK(b.attempts > 1);
 }
 
-TEST_CASE("max_vertex_motion: with a label image, only the vertices the frame shows count") {
+TEST_CASE("max_vertex_motion and mean_vertex_motion: with a label image, only the vertices the frame shows count") {
   const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
   const Pose a = Pose::reference(puppet);
   Pose b = a;
@@ -212,6 +212,18 @@ TEST_CASE("max_vertex_motion: with a label image, only the vertices the frame sh
   for (int& v : hidden.data)
     if (v == l) v = 0;  // another layer in front of all of it
   CHECK(detail::capture::max_vertex_motion(puppet, a, b, &hidden) == 0.0);
+
+  // The mean: 2 px for each vertex of layer l, 0 for the others.
+  const std::vector<Eigen::MatrixX2d> v = posed_vertices(puppet, a);
+  long all = 0;
+  for (const Eigen::MatrixX2d& m : v) all += static_cast<long>(m.rows());
+  CHECK(detail::capture::mean_vertex_motion(puppet, a, b) ==
+        doctest::Approx(2.0 * static_cast<double>(v[static_cast<std::size_t>(l)].rows()) / static_cast<double>(all)));
+  const double shown = detail::capture::mean_vertex_motion(puppet, a, b, &r.layer);
+  CHECK(shown > 0.0);
+  CHECK(shown < 2.0);
+  CHECK(detail::capture::mean_vertex_motion(puppet, a, b, &hidden) == 0.0);
+  CHECK(detail::capture::mean_vertex_motion(puppet, a, a) == 0.0);
 }
 
 TEST_CASE("capture_pose: the progress callback, once per iteration, and cancelling") {
