@@ -161,13 +161,12 @@ struct CaptureResult {
 namespace detail {
 namespace capture {
 
-/// Largest distance a posed vertex (global scale applied) moved between two
-/// poses. With `visible_in`, only vertices whose pixel at pose b is labelled
-/// with their own layer count (no such vertex: 0).
-inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b,
-                                const LabelImage* visible_in = nullptr) {
+/// Calls f(distance) for each posed vertex, the distance it moved between
+/// two poses: every vertex, or with `visible_in` only those whose pixel (at
+/// pose b) shows their own layer.
+template <class F>
+void for_each_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b, const LabelImage* visible_in, F&& f) {
   const std::vector<Eigen::MatrixX2d> va = posed_vertices(puppet, a), vb = posed_vertices(puppet, b);
-  double m = 0;
   for (std::size_t l = 0; l < va.size(); ++l)
     for (Eigen::Index i = 0; i < va[l].rows(); ++i) {
       if (visible_in) {
@@ -175,8 +174,17 @@ inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose&
         if (x < 0 || y < 0 || x >= visible_in->width || y >= visible_in->height) continue;
         if ((*visible_in)(x, y) != static_cast<int>(l)) continue;
       }
-      m = std::max(m, (va[l].row(i) - vb[l].row(i)).norm());
+      f((va[l].row(i) - vb[l].row(i)).norm());
     }
+}
+
+/// Largest distance a posed vertex (global scale applied) moved between two
+/// poses. With `visible_in`, only vertices whose pixel at pose b is labelled
+/// with their own layer count (no such vertex: 0).
+inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b,
+                                const LabelImage* visible_in = nullptr) {
+  double m = 0;
+  for_each_vertex_motion(puppet, a, b, visible_in, [&m](double d) { m = std::max(m, d); });
   return m;
 }
 
@@ -185,19 +193,12 @@ inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose&
 /// 0 where none counts.
 inline double mean_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b,
                                  const LabelImage* visible_in = nullptr) {
-  const std::vector<Eigen::MatrixX2d> va = posed_vertices(puppet, a), vb = posed_vertices(puppet, b);
   double sum = 0;
   long n = 0;
-  for (std::size_t l = 0; l < va.size(); ++l)
-    for (Eigen::Index i = 0; i < va[l].rows(); ++i) {
-      if (visible_in) {
-        const int x = static_cast<int>(std::lround(vb[l](i, 0))), y = static_cast<int>(std::lround(vb[l](i, 1)));
-        if (x < 0 || y < 0 || x >= visible_in->width || y >= visible_in->height) continue;
-        if ((*visible_in)(x, y) != static_cast<int>(l)) continue;
-      }
-      sum += (va[l].row(i) - vb[l].row(i)).norm();
-      ++n;
-    }
+  for_each_vertex_motion(puppet, a, b, visible_in, [&](double d) {
+    sum += d;
+    ++n;
+  });
   return n ? sum / static_cast<double>(n) : 0.0;
 }
 
