@@ -260,3 +260,73 @@ TEST_CASE("rotation search: an elbow bent far from the start is found by turning
   CHECK(found_nested >= 5);
   CHECK(found_nested >= found_flat + 2);
 }
+
+TEST_CASE("searched_layers: only the listed layers are searched; search_keeps_start: the start competes once solved") {
+  // The setting of the test above: articulated seed 2, frame 1, one arm
+  // turned 150° at the shoulder and bent -120° at the elbow, true matches on
+  // the other layers only. Searching the arm alone finds it; searching every
+  // layer but the arm leaves it where the local solve takes it.
+  const GeneratedCharacter gc = make_character(CharacterKind::articulated, 2);
+  const Puppet puppet = gc.built_puppet();
+  const TruthFrame f1 = render_truth(gc.truth, random_sequence(gc.truth, 1002, 2)[1], &puppet);
+  DenseRegistrationOptions truth_fit;
+  truth_fit.tau_color = 0;
+  const ColorTarget target = make_color_target(f1.rgb, f1.alpha, 4);
+  const Pose truth = register_dense(puppet, Pose::reference(puppet), target, true_correspondences(puppet, f1, 200, 1), truth_fit);
+  int upper = -1, fore = -1;
+  long most = 0;
+  for (int l = 0; l < puppet.layer_count(); ++l) {
+    const int parent = puppet.layers[l].parent;
+    if (parent < 0 || puppet.layers[parent].parent < 0) continue;
+    long n = 0;
+    for (int y = 0; y < puppet.height; ++y)
+      for (int x = 0; x < puppet.width; ++x)
+        n += (f1.validity(parent, x, y) == TruthValidity::visible) + (f1.validity(l, x, y) == TruthValidity::visible);
+    if (n > most) most = n, upper = parent, fore = l;
+  }
+  REQUIRE(upper >= 0);
+  const std::vector<int> arm = {upper, fore};
+  std::vector<int> rest;
+  for (int l = 0; l < puppet.layer_count(); ++l)
+    if (l != upper && l != fore) rest.push_back(l);
+  std::vector<Correspondence> others;
+  for (const Correspondence& c : true_correspondences(puppet, f1, 30, 2))
+    if (c.layer != upper && c.layer != fore) others.push_back(c);
+  Pose start = truth;
+  const MeshLocator upper_loc(puppet.layers[upper].mesh), fore_loc(puppet.layers[fore].mesh);
+  const double rad = 3.14159265358979 / 180;
+  const Vec2d shoulder = layer_pivot(puppet.layers[upper], upper_loc, start.layers[upper].data());
+  turn_layer(puppet.layers[upper], 150 * rad, shoulder, start.layers[upper].data());
+  turn_layer(puppet.layers[fore], 150 * rad, shoulder, start.layers[fore].data());
+  const Vec2d elbow = layer_pivot(puppet.layers[fore], fore_loc, start.layers[fore].data());
+  turn_layer(puppet.layers[fore], -120 * rad, elbow, start.layers[fore].data());
+  auto error_of = [&](const Pose& p, const std::vector<int>& layers) {
+    return visible_error(puppet, p, f1, Vec2d::Zero(), &layers).mean;
+  };
+  DenseRegistrationOptions arm_only, all_but_arm;
+  arm_only.searched_layers.assign(static_cast<std::size_t>(puppet.layer_count()), false);
+  arm_only.searched_layers[static_cast<std::size_t>(upper)] = arm_only.searched_layers[static_cast<std::size_t>(fore)] = true;
+  all_but_arm.searched_layers.assign(static_cast<std::size_t>(puppet.layer_count()), true);
+  all_but_arm.searched_layers[static_cast<std::size_t>(upper)] = all_but_arm.searched_layers[static_cast<std::size_t>(fore)] = false;
+  const Pose a = register_dense(puppet, start, target, others, arm_only);
+  const Pose b = register_dense(puppet, start, target, others, all_but_arm);
+  MESSAGE("arm error: start " << error_of(start, arm) << ", arm searched " << error_of(a, arm)
+                              << ", all but the arm searched " << error_of(b, arm) << " px; the rest " << error_of(a, rest)
+                              << " and " << error_of(b, rest) << " px");
+  CHECK(error_of(a, arm) < 1.0);
+  CHECK(error_of(b, arm) > 5.0);
+  CHECK(error_of(a, rest) < 1.0);
+  CHECK(error_of(b, rest) < 1.0);
+  // With the start among the candidates, every searched layer solves one
+  // candidate more where the start was not chosen, and the turned arm's start
+  // still loses to the true placement once both are solved.
+  DenseRegistrationOptions with_start = arm_only;
+  with_start.search_keeps_start = true;
+  DenseRegistrationReport ra, rs;
+  register_dense(puppet, start, target, others, arm_only, {}, &ra);
+  const Pose s = register_dense(puppet, start, target, others, with_start, {}, &rs);
+  MESSAGE("solves: " << ra.solves << " searched from the candidates alone, " << rs.solves
+                     << " with the start; arm error " << error_of(s, arm) << " px");
+  CHECK(rs.solves > ra.solves);
+  CHECK(error_of(s, arm) < 1.0);
+}

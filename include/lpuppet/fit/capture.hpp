@@ -65,12 +65,13 @@ struct CaptureOptions {
   /// later iterations start near the answer and use `refine_levels`.
   int levels = 4;
   int refine_levels = 1;
-  /// [choice] Search layer rotations (DenseRegistrationOptions) in every
-  /// iteration, not only the first: a limb that the first pass put in the
-  /// wrong place can still jump to the right one once the others are fitted.
-  bool search_every_iteration = false;
-  /// The first iteration searches layer rotations (DenseRegistrationOptions);
-  /// later ones start from the previous iteration's pose and do not.
+  /// [choice] The iterations that search layer rotations (DenseRegistrationOptions;
+  /// 1: the first only, max_iterations: every one): a limb that the first pass
+  /// put in the wrong place can still jump to the right one once the others
+  /// are fitted and the matches are made per layer, inside the soft masks.
+  int search_iterations = 2;
+  /// The dense registration; its layer rotation search runs in the first
+  /// search_iterations iterations, later ones start from the previous pose.
   DenseRegistrationOptions dense;
   ImageMatchOptions matching;
   LayerSegmentationOptions segmentation;
@@ -398,7 +399,8 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       // moved every vertex by up to a pixel and the loop never settled).
       dense.scale_from_areas = false;
       dense.coarsest_level = std::max(0, options.refine_levels - 1);
-      if (!options.search_every_iteration) dense.rotation_range = dense.root_rotation_range = 0;
+      if (it > options.search_iterations) dense.rotation_range = dense.root_rotation_range = 0;
+      dense.search_keeps_start = true;
     }
     const Pose before = pose;
     pose = register_dense(puppet, pose, whole, corrs, dense, layer_targets);

@@ -230,6 +230,9 @@ struct DenseRegistrationOptions {
   /// up to ±90° from any start), ±30° for the root.
   double rotation_range = 3.1415926535897931;
   double root_rotation_range = 0.52359877559829882;
+  /// The layers searched (by layer index; empty: every layer). capture_pose
+  /// searches only the doubtful ones after its first iteration.
+  std::vector<bool> searched_layers;
   double rotation_step = 0.17453292519943295;  ///< 10°
   double search_loss_px = 5.0;
   /// [choice] The search also rewards a placement for showing what the
@@ -263,6 +266,11 @@ struct DenseRegistrationOptions {
   /// coarse score is on a knife edge between two modes (8-bit rounding of
   /// the same frame flipped it); the solved, sharp score tells them apart.
   int search_candidates = 3;
+  /// [choice] The start placement is solved and scored with the candidates
+  /// (capture_pose sets it after its first iteration, whose start is a fit
+  /// already): a search then never leaves a fit for a placement that scores
+  /// worse once solved.
+  bool search_keeps_start = false;
   double search_candidate_margin = 0.25;
   double search_candidate_separation = 0.52359877559829882;  ///< 30°
   /// Carry each child along with its parent once the parent is solved (carry_child).
@@ -423,7 +431,10 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
     };
     const int coarsest = options.coarsest_level < 0 ? t.levels() - 1 : std::min(options.coarsest_level, t.levels() - 1);
     for (int level = coarsest; level >= 0; --level) {
-      const double range = layer.parent < 0 ? options.root_rotation_range : options.rotation_range;
+      const bool searched = options.searched_layers.empty() ||
+                            (static_cast<std::size_t>(l) < options.searched_layers.size() &&
+                             options.searched_layers[static_cast<std::size_t>(l)]);
+      const double range = !searched ? 0.0 : layer.parent < 0 ? options.root_rotation_range : options.rotation_range;
       if (level == coarsest && range > 0 && options.rotation_step > 0 && opaque_count[l] > 0) {
         // Rotation search on the coarsest level: the layer turns about its
         // joint with its descendants attached; scored by the colour term and
@@ -594,6 +605,14 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
             }
             if (distinct) chosen.push_back(cd);
           }
+        }
+        // The start itself is a candidate (search_keeps_start).
+        Candidate start_candidate{0, 0, false, keep}, best_candidate{best_cost, 0, false, best};
+        if (options.search_keeps_start && std::isfinite(best_cost)) {
+          if (chosen.empty()) chosen.push_back(&best_candidate);
+          bool there = false;
+          for (const Candidate* cd : chosen) there = there || cd->placement == keep;
+          if (!there) chosen.push_back(&start_candidate);
         }
         // It turned out of hiding: its colour points are those visible now.
         auto refresh_points = [&] {
