@@ -198,39 +198,70 @@ TEST_CASE("unexplained_pixels and coverage_reward: what the other layers leave t
   CHECK(turned >= 0.0);
 }
 
-TEST_CASE("rotation search: an elbow bent far from the start is found by turning the forearm for every angle of the upper arm") {
-  // bench_accuracy's articulated seed 2, frame 1: a character with two-layer
-  // arms (upper arm → forearm). Its true pose (fitted to true
-  // correspondences) with one arm turned at the shoulder and bent at the
-  // elbow is the start; the other layers have true sparse matches, the arm
-  // none: colour must bring it back.
-  const GeneratedCharacter gc = make_character(CharacterKind::articulated, 2);
-  const Puppet puppet = gc.built_puppet();
-  const TruthFrame f1 = render_truth(gc.truth, random_sequence(gc.truth, 1002, 2)[1], &puppet);
-  DenseRegistrationOptions truth_fit;
-  truth_fit.tau_color = 0;
-  const ColorTarget target = make_color_target(f1.rgb, f1.alpha, 4);
-  const Pose truth = register_dense(puppet, Pose::reference(puppet), target, true_correspondences(puppet, f1, 200, 1), truth_fit);
-  REQUIRE(visible_error(puppet, truth, f1).mean < 0.3);
-  // The arm that shows most in frame 1: an upper arm (its parent is the root) and its forearm.
+namespace {
+// bench_accuracy's articulated seed 2, frame 1: a character with two-layer
+// arms (upper arm → forearm), its true pose (fitted to true correspondences),
+// the arm that shows most (an upper arm whose parent is the root, and its
+// forearm), and true sparse matches on every other layer.
+struct ArmCase {
+  GeneratedCharacter gc;
+  Puppet puppet;
+  TruthFrame frame;
+  ColorTarget target;
+  Pose truth;
   int upper = -1, fore = -1;
-  long most = 0;
-  for (int l = 0; l < puppet.layer_count(); ++l) {
-    const int parent = puppet.layers[l].parent;
-    if (parent < 0 || puppet.layers[parent].parent < 0) continue;
-    long n = 0;
-    for (int y = 0; y < puppet.height; ++y)
-      for (int x = 0; x < puppet.width; ++x)
-        n += (f1.validity(parent, x, y) == TruthValidity::visible) + (f1.validity(l, x, y) == TruthValidity::visible);
-    if (n > most) most = n, upper = parent, fore = l;
+  std::vector<Correspondence> others;  // matches of the layers other than the arm
+  ArmCase()
+      : gc(make_character(CharacterKind::articulated, 2)),
+        puppet(gc.built_puppet()),
+        frame(render_truth(gc.truth, random_sequence(gc.truth, 1002, 2)[1], &puppet)),
+        target(make_color_target(frame.rgb, frame.alpha, 4)) {
+    DenseRegistrationOptions truth_fit;
+    truth_fit.tau_color = 0;
+    truth = register_dense(puppet, Pose::reference(puppet), target, true_correspondences(puppet, frame, 200, 1), truth_fit);
+    long most = 0;
+    for (int l = 0; l < puppet.layer_count(); ++l) {
+      const int parent = puppet.layers[l].parent;
+      if (parent < 0 || puppet.layers[parent].parent < 0) continue;
+      long n = 0;
+      for (int y = 0; y < puppet.height; ++y)
+        for (int x = 0; x < puppet.width; ++x)
+          n += (frame.validity(parent, x, y) == TruthValidity::visible) + (frame.validity(l, x, y) == TruthValidity::visible);
+      if (n > most) most = n, upper = parent, fore = l;
+    }
+    for (const Correspondence& c : true_correspondences(puppet, frame, 30, 2))
+      if (c.layer != upper && c.layer != fore) others.push_back(c);
   }
-  REQUIRE(upper >= 0);
-  // The error of the arm's visible pixels.
+  /// The truth with the arm turned at the shoulder and bent at the elbow (degrees).
+  Pose turned(double shoulder_deg, double elbow_deg) const {
+    Pose start = truth;
+    const MeshLocator upper_loc(puppet.layers[upper].mesh), fore_loc(puppet.layers[fore].mesh);
+    const double rad = 3.14159265358979 / 180;
+    const Vec2d shoulder = layer_pivot(puppet.layers[upper], upper_loc, start.layers[upper].data());
+    turn_layer(puppet.layers[upper], shoulder_deg * rad, shoulder, start.layers[upper].data());
+    turn_layer(puppet.layers[fore], shoulder_deg * rad, shoulder, start.layers[fore].data());
+    const Vec2d elbow = layer_pivot(puppet.layers[fore], fore_loc, start.layers[fore].data());
+    turn_layer(puppet.layers[fore], elbow_deg * rad, elbow, start.layers[fore].data());
+    return start;
+  }
+  /// The mean error of the visible pixels of `layers`.
+  double error(const Pose& p, const std::vector<int>& layers) const {
+    return visible_error(puppet, p, frame, Vec2d::Zero(), &layers).mean;
+  }
+};
+}  // namespace
+
+TEST_CASE("rotation search: an elbow bent far from the start is found by turning the forearm for every angle of the upper arm") {
+  // The arm's start is the truth turned at the shoulder and bent at the
+  // elbow; the other layers have true sparse matches, the arm none: colour
+  // must bring it back.
+  const ArmCase c;
+  REQUIRE(c.upper >= 0);
+  REQUIRE(visible_error(c.puppet, c.truth, c.frame).mean < 0.3);
+  const Puppet& puppet = c.puppet;
+  const int upper = c.upper, fore = c.fore;
   const std::vector<int> arm = {upper, fore};
-  auto arm_error = [&](const Pose& p) { return visible_error(puppet, p, f1, Vec2d::Zero(), &arm).mean; };
-  std::vector<Correspondence> others;
-  for (const Correspondence& c : true_correspondences(puppet, f1, 30, 2))
-    if (c.layer != upper && c.layer != fore) others.push_back(c);
+  auto arm_error = [&](const Pose& p) { return c.error(p, arm); };
   // Starts: the truth with that arm turned at the shoulder and bent at the elbow (degrees).
   const double turns[][2] = {{150, -120}, {90, 90}, {-100, 120}, {-150, 60}, {120, 150}, {60, -90}};
   DenseRegistrationOptions nested, flat;
@@ -239,17 +270,10 @@ TEST_CASE("rotation search: an elbow bent far from the start is found by turning
   std::ostringstream msg;
   msg << puppet.layers[upper].name << " + " << puppet.layers[fore].name << ", arm error (px) start / nested / carried:";
   for (const auto& turn : turns) {
-    Pose start = truth;
-    const MeshLocator upper_loc(puppet.layers[upper].mesh), fore_loc(puppet.layers[fore].mesh);
-    const double rad = 3.14159265358979 / 180;
-    const Vec2d shoulder = layer_pivot(puppet.layers[upper], upper_loc, start.layers[upper].data());
-    turn_layer(puppet.layers[upper], turn[0] * rad, shoulder, start.layers[upper].data());
-    turn_layer(puppet.layers[fore], turn[0] * rad, shoulder, start.layers[fore].data());
-    const Vec2d elbow = layer_pivot(puppet.layers[fore], fore_loc, start.layers[fore].data());
-    turn_layer(puppet.layers[fore], turn[1] * rad, elbow, start.layers[fore].data());
+    const Pose start = c.turned(turn[0], turn[1]);
     REQUIRE(arm_error(start) > 20.0);
-    const double a = arm_error(register_dense(puppet, start, target, others, nested));
-    const double b = arm_error(register_dense(puppet, start, target, others, flat));
+    const double a = arm_error(register_dense(puppet, start, c.target, c.others, nested));
+    const double b = arm_error(register_dense(puppet, start, c.target, c.others, flat));
     found_nested += a < 1.0;
     found_flat += b < 1.0;
     msg << " (" << turn[0] << "°, " << turn[1] << "°) " << arm_error(start) << " / " << a << " / " << b << ";";
@@ -262,47 +286,21 @@ TEST_CASE("rotation search: an elbow bent far from the start is found by turning
 }
 
 TEST_CASE("searched_layers: only the listed layers are searched; search_keeps_start: the start competes once solved") {
-  // The setting of the test above: articulated seed 2, frame 1, one arm
-  // turned 150° at the shoulder and bent -120° at the elbow, true matches on
-  // the other layers only. Searching the arm alone finds it; searching every
-  // layer but the arm leaves it where the local solve takes it.
-  const GeneratedCharacter gc = make_character(CharacterKind::articulated, 2);
-  const Puppet puppet = gc.built_puppet();
-  const TruthFrame f1 = render_truth(gc.truth, random_sequence(gc.truth, 1002, 2)[1], &puppet);
-  DenseRegistrationOptions truth_fit;
-  truth_fit.tau_color = 0;
-  const ColorTarget target = make_color_target(f1.rgb, f1.alpha, 4);
-  const Pose truth = register_dense(puppet, Pose::reference(puppet), target, true_correspondences(puppet, f1, 200, 1), truth_fit);
-  int upper = -1, fore = -1;
-  long most = 0;
-  for (int l = 0; l < puppet.layer_count(); ++l) {
-    const int parent = puppet.layers[l].parent;
-    if (parent < 0 || puppet.layers[parent].parent < 0) continue;
-    long n = 0;
-    for (int y = 0; y < puppet.height; ++y)
-      for (int x = 0; x < puppet.width; ++x)
-        n += (f1.validity(parent, x, y) == TruthValidity::visible) + (f1.validity(l, x, y) == TruthValidity::visible);
-    if (n > most) most = n, upper = parent, fore = l;
-  }
-  REQUIRE(upper >= 0);
+  // The setting of the test above, the arm turned 150° at the shoulder and
+  // bent -120° at the elbow. Searching the arm alone finds it; searching
+  // every layer but the arm leaves it where the local solve takes it.
+  const ArmCase c;
+  REQUIRE(c.upper >= 0);
+  const Puppet& puppet = c.puppet;
+  const int upper = c.upper, fore = c.fore;
   const std::vector<int> arm = {upper, fore};
   std::vector<int> rest;
   for (int l = 0; l < puppet.layer_count(); ++l)
     if (l != upper && l != fore) rest.push_back(l);
-  std::vector<Correspondence> others;
-  for (const Correspondence& c : true_correspondences(puppet, f1, 30, 2))
-    if (c.layer != upper && c.layer != fore) others.push_back(c);
-  Pose start = truth;
-  const MeshLocator upper_loc(puppet.layers[upper].mesh), fore_loc(puppet.layers[fore].mesh);
-  const double rad = 3.14159265358979 / 180;
-  const Vec2d shoulder = layer_pivot(puppet.layers[upper], upper_loc, start.layers[upper].data());
-  turn_layer(puppet.layers[upper], 150 * rad, shoulder, start.layers[upper].data());
-  turn_layer(puppet.layers[fore], 150 * rad, shoulder, start.layers[fore].data());
-  const Vec2d elbow = layer_pivot(puppet.layers[fore], fore_loc, start.layers[fore].data());
-  turn_layer(puppet.layers[fore], -120 * rad, elbow, start.layers[fore].data());
-  auto error_of = [&](const Pose& p, const std::vector<int>& layers) {
-    return visible_error(puppet, p, f1, Vec2d::Zero(), &layers).mean;
-  };
+  const Pose start = c.turned(150, -120);
+  auto error_of = [&](const Pose& p, const std::vector<int>& layers) { return c.error(p, layers); };
+  const ColorTarget& target = c.target;
+  const std::vector<Correspondence>& others = c.others;
   DenseRegistrationOptions arm_only, all_but_arm;
   arm_only.searched_layers.assign(static_cast<std::size_t>(puppet.layer_count()), false);
   arm_only.searched_layers[static_cast<std::size_t>(upper)] = arm_only.searched_layers[static_cast<std::size_t>(fore)] = true;
