@@ -8773,8 +8773,8 @@ struct DenseRegistrationOptions {
   /// up to ±90° from any start), ±30° for the root.
   double rotation_range = 3.1415926535897931;
   double root_rotation_range = 0.52359877559829882;
-  /// The layers searched (by layer index; empty: every layer). capture_pose
-  /// searches only the doubtful ones after its first iteration.
+  /// The layers searched, by layer index (empty: every layer; a layer past
+  /// the end of a shorter vector is not searched).
   std::vector<bool> searched_layers;
   double rotation_step = 0.17453292519943295;  ///< 10°
   double search_loss_px = 5.0;
@@ -8974,10 +8974,10 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
     };
     const int coarsest = options.coarsest_level < 0 ? t.levels() - 1 : std::min(options.coarsest_level, t.levels() - 1);
     for (int level = coarsest; level >= 0; --level) {
-      const bool searched = options.searched_layers.empty() ||
-                            (static_cast<std::size_t>(l) < options.searched_layers.size() &&
-                             options.searched_layers[static_cast<std::size_t>(l)]);
-      const double range = !searched ? 0.0 : layer.parent < 0 ? options.root_rotation_range : options.rotation_range;
+      const bool layer_searched = options.searched_layers.empty() ||
+                                  (static_cast<std::size_t>(l) < options.searched_layers.size() &&
+                                   options.searched_layers[static_cast<std::size_t>(l)]);
+      const double range = !layer_searched ? 0.0 : layer.parent < 0 ? options.root_rotation_range : options.rotation_range;
       if (level == coarsest && range > 0 && options.rotation_step > 0 && opaque_count[l] > 0) {
         // Rotation search on the coarsest level: the layer turns about its
         // joint with its descendants attached; scored by the colour term and
@@ -9355,7 +9355,7 @@ struct CaptureOptions {
   int levels = 4;
   int refine_levels = 1;
   /// [choice] The iterations that search layer rotations (DenseRegistrationOptions;
-  /// 1: the first only, max_iterations: every one): a limb that the first pass
+  /// 0: none, 1: the first only, max_iterations: every one): a limb that the first pass
   /// put in the wrong place can still jump to the right one once the others
   /// are fitted and the matches are made per layer, inside the soft masks.
   int search_iterations = 2;
@@ -9688,9 +9688,9 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       // moved every vertex by up to a pixel and the loop never settled).
       dense.scale_from_areas = false;
       dense.coarsest_level = std::max(0, options.refine_levels - 1);
-      if (it > options.search_iterations) dense.rotation_range = dense.root_rotation_range = 0;
       dense.search_keeps_start = true;
     }
+    if (it > options.search_iterations) dense.rotation_range = dense.root_rotation_range = 0;
     const Pose before = pose;
     pose = register_dense(puppet, pose, whole, corrs, dense, layer_targets);
     // §2.3 hard segmentation, §2.4 soft masks.

@@ -306,7 +306,8 @@ TEST_CASE("searched_layers: only the listed layers are searched; search_keeps_st
   arm_only.searched_layers[static_cast<std::size_t>(upper)] = arm_only.searched_layers[static_cast<std::size_t>(fore)] = true;
   all_but_arm.searched_layers.assign(static_cast<std::size_t>(puppet.layer_count()), true);
   all_but_arm.searched_layers[static_cast<std::size_t>(upper)] = all_but_arm.searched_layers[static_cast<std::size_t>(fore)] = false;
-  const Pose a = register_dense(puppet, start, target, others, arm_only);
+  DenseRegistrationReport ra, rs;
+  const Pose a = register_dense(puppet, start, target, others, arm_only, {}, &ra);
   const Pose b = register_dense(puppet, start, target, others, all_but_arm);
   MESSAGE("arm error: start " << error_of(start, arm) << ", arm searched " << error_of(a, arm)
                               << ", all but the arm searched " << error_of(b, arm) << " px; the rest " << error_of(a, rest)
@@ -320,8 +321,6 @@ TEST_CASE("searched_layers: only the listed layers are searched; search_keeps_st
   // still loses to the true placement once both are solved.
   DenseRegistrationOptions with_start = arm_only;
   with_start.search_keeps_start = true;
-  DenseRegistrationReport ra, rs;
-  register_dense(puppet, start, target, others, arm_only, {}, &ra);
   const Pose s = register_dense(puppet, start, target, others, with_start, {}, &rs);
   MESSAGE("solves: " << ra.solves << " searched from the candidates alone, " << rs.solves
                      << " with the start; arm error " << error_of(s, arm) << " px");

@@ -66,7 +66,7 @@ struct CaptureOptions {
   int levels = 4;
   int refine_levels = 1;
   /// [choice] The iterations that search layer rotations (DenseRegistrationOptions;
-  /// 1: the first only, max_iterations: every one): a limb that the first pass
+  /// 0: none, 1: the first only, max_iterations: every one): a limb that the first pass
   /// put in the wrong place can still jump to the right one once the others
   /// are fitted and the matches are made per layer, inside the soft masks.
   int search_iterations = 2;
@@ -399,9 +399,9 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       // moved every vertex by up to a pixel and the loop never settled).
       dense.scale_from_areas = false;
       dense.coarsest_level = std::max(0, options.refine_levels - 1);
-      if (it > options.search_iterations) dense.rotation_range = dense.root_rotation_range = 0;
       dense.search_keeps_start = true;
     }
+    if (it > options.search_iterations) dense.rotation_range = dense.root_rotation_range = 0;
     const Pose before = pose;
     pose = register_dense(puppet, pose, whole, corrs, dense, layer_targets);
     // §2.3 hard segmentation, §2.4 soft masks.
