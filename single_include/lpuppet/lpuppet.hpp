@@ -9150,8 +9150,10 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
           }
         }
         // The start itself is a candidate (search_keeps_start).
-        Candidate start_candidate{0, 0, false, keep}, best_candidate{best_cost, 0, false, best};
+        Candidate start_candidate, best_candidate;  // filled only when used
         if (options.search_keeps_start && std::isfinite(best_cost)) {
+          start_candidate = {0, 0, false, keep};
+          best_candidate = {best_cost, 0, false, best};
           if (chosen.empty()) chosen.push_back(&best_candidate);
           bool there = false;
           for (const Candidate* cd : chosen) there = there || cd->placement == keep;
@@ -9708,8 +9710,16 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       for (const ColorTarget& t : per_layer) layer_targets.push_back(&t);
     }
     out.iterations = it;
-    const double moved =
-        max_vertex_motion(puppet, before, pose, options.converge_on_visible_vertices ? &seg.labels : nullptr);
+    // The largest and the mean vertex motion, in one walk.
+    double moved = 0, moved_sum = 0;
+    long moved_count = 0;
+    for_each_vertex_motion(puppet, before, pose, options.converge_on_visible_vertices ? &seg.labels : nullptr,
+                           [&](double d) {
+                             moved = std::max(moved, d);
+                             moved_sum += d;
+                             ++moved_count;
+                           });
+    const double moved_mean = moved_count ? moved_sum / static_cast<double>(moved_count) : 0.0;
     CaptureProgress pr;
     pr.iteration = it;
     pr.max_iterations = std::max(1, options.max_iterations);
@@ -9727,10 +9737,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
     }
     const bool held = !rematch;
     if (moved < options.rematch_until_px) rematch = false;
-    const bool settled_on_average =
-        held && options.settled_mean_px > 0 &&
-        mean_vertex_motion(puppet, before, pose, options.converge_on_visible_vertices ? &seg.labels : nullptr) <
-            options.settled_mean_px;
+    const bool settled_on_average = held && options.settled_mean_px > 0 && moved_mean < options.settled_mean_px;
     if (moved < options.convergence_px || (held && moved < options.settled_px) || settled_on_average) {
       out.converged = true;
       break;

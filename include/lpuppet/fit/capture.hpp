@@ -419,8 +419,16 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       for (const ColorTarget& t : per_layer) layer_targets.push_back(&t);
     }
     out.iterations = it;
-    const double moved =
-        max_vertex_motion(puppet, before, pose, options.converge_on_visible_vertices ? &seg.labels : nullptr);
+    // The largest and the mean vertex motion, in one walk.
+    double moved = 0, moved_sum = 0;
+    long moved_count = 0;
+    for_each_vertex_motion(puppet, before, pose, options.converge_on_visible_vertices ? &seg.labels : nullptr,
+                           [&](double d) {
+                             moved = std::max(moved, d);
+                             moved_sum += d;
+                             ++moved_count;
+                           });
+    const double moved_mean = moved_count ? moved_sum / static_cast<double>(moved_count) : 0.0;
     CaptureProgress pr;
     pr.iteration = it;
     pr.max_iterations = std::max(1, options.max_iterations);
@@ -438,10 +446,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
     }
     const bool held = !rematch;
     if (moved < options.rematch_until_px) rematch = false;
-    const bool settled_on_average =
-        held && options.settled_mean_px > 0 &&
-        mean_vertex_motion(puppet, before, pose, options.converge_on_visible_vertices ? &seg.labels : nullptr) <
-            options.settled_mean_px;
+    const bool settled_on_average = held && options.settled_mean_px > 0 && moved_mean < options.settled_mean_px;
     if (moved < options.convergence_px || (held && moved < options.settled_px) || settled_on_average) {
       out.converged = true;
       break;

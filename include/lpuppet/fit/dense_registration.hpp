@@ -607,8 +607,10 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
           }
         }
         // The start itself is a candidate (search_keeps_start).
-        Candidate start_candidate{0, 0, false, keep}, best_candidate{best_cost, 0, false, best};
+        Candidate start_candidate, best_candidate;  // filled only when used
         if (options.search_keeps_start && std::isfinite(best_cost)) {
+          start_candidate = {0, 0, false, keep};
+          best_candidate = {best_cost, 0, false, best};
           if (chosen.empty()) chosen.push_back(&best_candidate);
           bool there = false;
           for (const Candidate* cd : chosen) there = there || cd->placement == keep;
