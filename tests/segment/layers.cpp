@@ -588,3 +588,47 @@ TEST_CASE("segment_layers: a 300×400 frame with 8 layers (time reported, measur
   CHECK(s.character_pixels > 0);
   CHECK(s.moves > 0);
 }
+
+TEST_CASE("segment_layers: w_pair decides the thin slivers of the layers behind") {
+  // A layer behind shows, beside the one in front, slivers a few px wide that
+  // hold little but its outline, of the outline colour of the front layer: no
+  // colour edge or contour makes the cut between them cheap (Eq. 13), and at
+  // w_pair = 7 (SPEC §2.3) a cut through flat colour costs about 5 a pixel of
+  // its length while the unary (Eq. 11) gains at most w_unary = 1 a pixel of
+  // the sliver, so the front layer takes them. A weaker pairwise term keeps
+  // them at the true pose and loses the outlines when the pose is off.
+  struct Score {
+    double smallest = 1;  // the lowest IoU of the layers of 100 to 1000 true pixels
+    Accuracy truth, perturbed;
+  };
+  auto score = [](double w_pair) {
+    Score s;
+    LayerSegmentationOptions o;
+    o.w_pair = w_pair;
+    for (const Case& c : cases()) {
+      const LayerSegmentation seg = segment_layers(*c.puppet, c.pose, c.frame.rgb, c.frame.alpha, o);
+      s.truth.add(accuracy(c.frame.labels, seg.labels));
+      for (int l = 0; l < c.puppet->layer_count(); ++l) {
+        long area = 0;
+        const double v = iou(c.frame.labels, seg.labels, l, &area);
+        if (area >= 100 && area < 1000) s.smallest = std::min(s.smallest, v);
+      }
+      const Pose off = perturbed(*c.puppet, c.pose, 7, 3.0, 2.0 * 3.14159265358979 / 180);
+      s.perturbed.add(accuracy(c.frame.labels, segment_layers(*c.puppet, off, c.frame.rgb, c.frame.alpha, o).labels));
+    }
+    return s;
+  };
+  const Score spec = score(7.0), weak = score(1.0);
+  MESSAGE("w_pair 7: smallest layers' IoU >= " << spec.smallest << ", true pose " << spec.truth.overall()
+                                               << " (outlines " << spec.truth.on_outlines() << "), perturbed "
+                                               << spec.perturbed.overall() << " (outlines "
+                                               << spec.perturbed.on_outlines() << ")");
+  MESSAGE("w_pair 1: smallest layers' IoU >= " << weak.smallest << ", true pose " << weak.truth.overall()
+                                               << " (outlines " << weak.truth.on_outlines() << "), perturbed "
+                                               << weak.perturbed.overall() << " (outlines "
+                                               << weak.perturbed.on_outlines() << ")");
+  CHECK(spec.smallest < 0.9);
+  CHECK(weak.smallest > spec.smallest + 0.05);
+  CHECK(weak.truth.on_outlines() > spec.truth.on_outlines());
+  CHECK(spec.perturbed.on_outlines() > weak.perturbed.on_outlines());
+}

@@ -20,9 +20,13 @@
 /// front (the windows of Eq. 12 blur the confidences over n px and Eq. 11
 /// favours the nearer layer), and thin slivers of layers behind, which show
 /// little but their outline, of the same colour as the front layer's (the
-/// smallest back layers: IoU 0.77–0.82). The pairwise term helps when the
+/// smallest back layers: IoU 0.77–0.82). Those slivers are lost to the
+/// pairwise term at SPEC §2.3's w_pair = 7 (no colour edge separates two
+/// outlines of one colour; see LayerSegmentationOptions::w_pair): with
+/// w_pair = 1 they reach 0.93. The pairwise term helps when the
 /// registration is off (outline pixels 0.74 right instead of 0.65 at
-/// 3 px / 2° off); its contour factor does not help on these characters. About 30 ms on one core for 300×400 px and 8 layers.
+/// 3 px / 2° off); its contour factor does not help on these characters.
+/// About 30 ms on one core for 300×400 px and 8 layers.
 ///
 /// Conventions (SPEC §1): pixel centres at integer coordinates, colours in
 /// [0, 1], a layer's reference points are its opaque pixels (alpha ≥ 128),
@@ -88,7 +92,16 @@ struct LayerSegmentationOptions {
   bool front_priority = true;
 
   // --- Eq. 13: pairwise ---------------------------------------------------
-  double w_pair = 7.0;       ///< w_pair
+  /// w_pair (SPEC §2.3: 7). It decides the thin slivers a layer behind shows
+  /// beside the one in front, mostly its outline, of the front layer's
+  /// outline colour: a cut through flat colour costs about 5 a pixel of its
+  /// length at 7, while the unary gains at most w_unary a pixel, so the front
+  /// layer takes them. Measured at the true pose (tests/segment/layers.cpp):
+  /// the smallest back layers' IoU 0.77 at 7, 0.93 at 1, outline pixels 0.91
+  /// → 0.96 right; at a pose 3 px / 2° off the outlines lose (0.73 → 0.68).
+  /// In the fit (bench_accuracy, method w-pair-1): label IoU +0.008 to +0.044
+  /// on every kind and low-texture 2.25 → 1.42 px, articulated 0.59 → 0.63.
+  double w_pair = 7.0;
   double sigma_c = 0.5;      ///< σ_c, on colour differences in [0, 1]
   double sigma_e = 1.0;      ///< σ_e, px
   double sigma_d = 1.0;      ///< σ_d, on the contour probability C in [0, 1]
