@@ -8,7 +8,10 @@
 //
 // Methods: lpuppet, single-layer-3, single-layer-6, layered-rigid, floor,
 // no-corrs, no-color, no-arap, no-joints, one-pass, iterations-N (lpuppet with
-// at most N iterations a frame) (default: lpuppet,
+// at most N iterations a frame), w-pair-X (lpuppet with the pairwise weight of
+// Eq. 13 set to X instead of SPEC §2.3's 7), match-posed-from-N (the sparse
+// step matches the puppet posed by the last fit from iteration N on, 0: the
+// reference drawing always) (default: lpuppet,
 // layered-rigid, floor; the single-layer models take ~25 s a frame). Frames: random poses of
 // the generator (limbs uniformly within ±90°, body ±15°, scale 0.9–1.1), each
 // fitted from the previous frame's fit, as `lpuppet fit` does. With the
@@ -124,6 +127,9 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
   if (method == "no-joints") o.use_joints = false;
   if (method == "one-pass") o.max_iterations = 1;
   if (method.rfind("iterations-", 0) == 0) o.max_iterations = std::atoi(method.c_str() + 11);
+  if (method.rfind("match-posed-from-", 0) == 0) o.match_posed_from = std::atoi(method.c_str() + 17);
+  if (method.rfind("rematch-", 0) == 0) o.rematch_iterations = std::atoi(method.c_str() + 8);
+  if (method.rfind("w-pair-", 0) == 0) o.segmentation.w_pair = std::atof(method.c_str() + 7);
   Pose previous = Pose::reference(model.puppet);
   for (int i = 0; i < frames; ++i) {
     const TruthFrame f = render_truth(gc.truth, poses[static_cast<std::size_t>(i)], &puppet);

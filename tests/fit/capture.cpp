@@ -34,6 +34,15 @@ PoseRanges mild() {
   return r;
 }
 
+/// Whether the four pixels around a sub-pixel position all show `layer`.
+bool same_layer_around(const Rendering& r, const Vec2d& pos, int layer) {
+  const int x0 = static_cast<int>(std::floor(pos.x())), y0 = static_cast<int>(std::floor(pos.y()));
+  for (int dy = 0; dy <= 1; ++dy)
+    for (int dx = 0; dx <= 1; ++dx)
+      if (!r.layer.contains(x0 + dx, y0 + dy) || r.layer(x0 + dx, y0 + dy) != layer) return false;
+  return true;
+}
+
 /// One mild pose of the character's truth, from a seed.
 Pose mild_pose(const Puppet& truth, std::uint64_t seed) {
   std::mt19937_64 rng(seed);
@@ -171,6 +180,94 @@ TEST_CASE("capture_pose: the labelled correspondence sends each labelled pixel t
   CHECK(background_set == 0);  // NaN off the character
   CHECK(n > 5000);
   CHECK(far == 0);
+}
+
+TEST_CASE("reference_point_at: the reference point under a keypoint of a posed rendering") {
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  // On the reference drawing the inverse map is the identity.
+  const Rendering drawing = composite_reference(puppet);
+  // The whole puppet moved by a sub-pixel offset: every handle of every layer.
+  const Vec2d t(7.25, -3.5);
+  Pose moved = Pose::reference(puppet);
+  for (int l = 0; l < puppet.layer_count(); ++l)
+    for (int h = 0; h < puppet.layers[static_cast<std::size_t>(l)].handle_count(); ++h) {
+      moved.layers[static_cast<std::size_t>(l)][3 * h + 1] += t.x();
+      moved.layers[static_cast<std::size_t>(l)][3 * h + 2] += t.y();
+    }
+  const Rendering posed = render(puppet, moved);
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<double> ux(0, puppet.width - 1), uy(0, puppet.height - 1);
+  int on_drawing = 0, on_posed = 0, off = 0;
+  for (int k = 0; k < 4000; ++k) {
+    const Vec2d pos(ux(rng), uy(rng));
+    int layer = -2;
+    const Vec2d q = detail::capture::reference_point_at(drawing, pos, &layer);
+    const int x = static_cast<int>(std::lround(pos.x())), y = static_cast<int>(std::lround(pos.y()));
+    REQUIRE(layer == drawing.layer(x, y));
+    if (layer < 0) {
+      CHECK(std::isnan(q.x()));
+      ++off;
+    } else {
+      ++on_drawing;
+      // Exactly `pos` inside a layer; the nearest pixel where layers meet.
+      CHECK((q - pos).norm() < 0.71);
+      if (same_layer_around(drawing, pos, layer)) CHECK((q - pos).norm() < 1e-9);
+    }
+    // A point of the moved rendering comes back to where it was drawn: exactly
+    // (the map is affine inside a face), or to within the rounding at a
+    // layer's edge.
+    const Vec2d q2 = detail::capture::reference_point_at(posed, pos, &layer);
+    if (layer < 0) continue;
+    ++on_posed;
+    CHECK((q2 - (pos - t)).norm() < 0.71);
+    if (same_layer_around(posed, pos, layer))
+      CHECK((q2 - (pos - t)).norm() < 1e-3);
+  }
+  CHECK(on_drawing > 500);
+  CHECK(on_posed > 500);
+  CHECK(off > 500);
+}
+
+TEST_CASE("capture_pose: matching the puppet posed by the last fit (paper §4.1) leaves fewer wrong matches") {
+  // Frames of the benchmark's sequences with large motions, each fitted from
+  // the true pose of the frame before; the matches of the second iteration,
+  // against the reference drawing and against the puppet as the first
+  // iteration posed it.
+  struct Frame {
+    CharacterKind kind;
+    std::uint64_t seed;
+    int index;
+  };
+  for (const Frame& fr : {Frame{CharacterKind::articulated, 4, 1}, Frame{CharacterKind::mixed, 1, 2}}) {
+    const GeneratedCharacter& gc = test::character(fr.kind, fr.seed);
+    const Puppet& puppet = test::built(fr.kind, fr.seed);
+    const std::vector<Pose> poses = random_sequence(gc.truth, 1000 + fr.seed, fr.index + 1);
+    const TruthFrame before = render_truth(gc.truth, poses[static_cast<std::size_t>(fr.index - 1)], &puppet);
+    const TruthFrame f = render_truth(gc.truth, poses[static_cast<std::size_t>(fr.index)], &puppet);
+    // The weight share of the matches more than 5 px from where the truth puts their reference point.
+    auto wrong_share = [&](int match_posed_from) {
+      CaptureOptions o;
+      o.max_iterations = 2;
+      o.rematch_until_px = 0;  // the second iteration matches again
+      o.retry_below_confidence = 0;
+      o.match_posed_from = match_posed_from;
+      const CaptureResult r = capture_pose(puppet, before.pose, test::target_of(f), o);
+      double wrong = 0, all = 0;
+      for (const Correspondence& c : r.matches) {
+        const int x = static_cast<int>(std::lround(c.reference.x())), y = static_cast<int>(std::lround(c.reference.y()));
+        if (f.validity(c.layer, x, y) == TruthValidity::absent) continue;
+        const Vec2d truth(f.location[c.layer](x, y, 0), f.location[c.layer](x, y, 1));
+        all += c.weight;
+        if ((truth - c.target).norm() > 5) wrong += c.weight;
+      }
+      REQUIRE(all > 0);
+      return wrong / all;
+    };
+    const double drawing = wrong_share(0), posed = wrong_share(2);
+    MESSAGE(std::string(to_string(fr.kind)) << " seed " << fr.seed << " frame " << fr.index << ": wrong matches (by weight) "
+                               << drawing << " against the drawing, " << posed << " against the posed puppet");
+    CHECK(posed < 0.6 * drawing);
+  }
 }
 
 TEST_CASE("capture_pose: confidence is higher for a frame of the puppet's own character than of another") {

@@ -316,3 +316,22 @@ TEST_CASE("descriptors: joint normalisation to zero mean and unit variance") {
   CHECK_THROWS_AS(normalize_jointly({&x, &y}), Error);
   (void)b0;
 }
+
+TEST_CASE("descriptors: SIFT windows of a tiny character are floored (cv::SIFT corrupts the heap below a pixel)") {
+  // D = 20 px would give SIFT windows of 0.15 px; a puppet fitted far off can
+  // shrink that far (capture_pose matches the posed puppet). With the floor
+  // of 1.5 every descriptor is computed, finite, the same each time.
+  const Drawn d = draw_two_parts();
+  KeypointOptions o;
+  o.diagonal = 20;
+  const CharacterImage ci = prepare_character(to_image(d.rgb), to_mask(d.alpha), o);
+  const std::vector<Keypoint> k = detect_keypoints(ci, o);
+  REQUIRE(k.size() > 20);
+  const Eigen::MatrixXf first = sift_descriptors(ci, k);
+  for (int rep = 0; rep < 20; ++rep) {
+    const Eigen::MatrixXf again = sift_descriptors(ci, k);
+    REQUIRE(again.allFinite());
+    CHECK((again - first).cwiseAbs().maxCoeff() == 0.f);
+  }
+  CHECK(first.rows() == static_cast<Eigen::Index>(k.size()));
+}

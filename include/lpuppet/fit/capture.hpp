@@ -1,7 +1,9 @@
 #pragma once
 /// @file capture.hpp
 /// Capturing the pose of one frame (paper §4, SPEC §2): repeat
-///   sparse correspondence (§2.1, per layer from the second iteration on)
+///   sparse correspondence (§2.1: the reference drawing, then the puppet as
+///     the last fit posed it, matched to the frame; per layer from the second
+///     iteration on)
 ///   → dense registration layer by layer in tree order, τ_color = 3·it (§2.2)
 ///   → hard segmentation (§2.3) → soft masks (§2.4)
 /// until no vertex moves more than 0.05 px or 12 iterations. The puppet is
@@ -76,6 +78,22 @@ struct CaptureOptions {
   ImageMatchOptions matching;
   LayerSegmentationOptions segmentation;
   SoftMaskOptions soft_masks;
+  /// Paper §4.1: "we treat the resulting deformed puppet f_0 = P(Θ_0) as an
+  /// image": from this iteration on, the sparse step matches the frame
+  /// against the puppet rendered at the current pose (the last fit), and each
+  /// keypoint found on that rendering becomes the reference point under it
+  /// (the inverse map); before it, against the reference drawing. 0: the
+  /// reference drawing in every iteration. [choice] Not from the first: a
+  /// start that is the fit of another pose is no nearer the frame than the
+  /// drawing, and its errors are matched too (bench_accuracy, from the first:
+  /// mixed 1.12 → 2.10 px, articulated 0.59 → 0.81). From the second, once a
+  /// fit is near, the descriptors of the posed puppet and the frame agree and
+  /// the vote's similarity transforms are near the identity: on the
+  /// benchmark's frames the wrong matches of the second iteration drop from
+  /// 14–17 % to 3–9 % of the weight (tests/fit/capture.cpp), and (with
+  /// rematch_iterations = 6) mixed 1.12 → 1.01 px, deformable 5.19 → 4.61,
+  /// occlusion 0.42 → 0.38, the others the same.
+  int match_posed_from = 2;
   /// Correspondences whose confidence ω(q, corr q)/max ω is below this are dropped [choice].
   double min_match_confidence = 0.05;
   /// [choice] Sparse correspondences and soft masks are computed again in each
@@ -83,6 +101,13 @@ struct CaptureOptions {
   /// or a segmentation that flips a few matches or border pixels moves the pose
   /// by a few tenths of a pixel forever, and the loop would never meet convergence_px.
   double rematch_until_px = 1.0;
+  /// [choice] ... and in at most this many iterations (0: no limit). The
+  /// matches against the posed puppet (match_posed_from) change with every
+  /// pose, and a vertex or two then moves a pixel or more in each iteration
+  /// while the fit stays where it is: matching on to iteration 12 gives about
+  /// the same errors as stopping after 6 (mixed 0.96 against 1.01 px) at
+  /// 1.2× the median seconds a frame; after 3 or 4, mixed 1.12 and 1.03 px.
+  int rematch_iterations = 6;
   /// [choice] robust loss on the correspondence term: Cauchy with this scale
   /// in px (0: plain squares as SPEC §2.2 writes E_corrs). A wrong match then
   /// pulls with a bounded force instead of one that grows with its error; a fit
@@ -213,17 +238,45 @@ inline double mask_iou(const Mask& a, const Mask& b) {
   return uni > 0 ? double(inter) / double(uni) : 0.0;
 }
 
-/// Sparse matches → correspondences of the energy (layer of the reference keypoint, weight ω).
-inline std::vector<Correspondence> to_correspondences(const ImageMatch& m, const LabelImage& ref_layers,
+/// The reference point under a sub-pixel position of a rendering: its inverse
+/// map interpolated bilinearly where the four pixels around `pos` show the
+/// same layer, else the nearest pixel's (NaN where no layer is). On
+/// composite_reference the map is the identity, and this returns `pos`.
+inline Vec2d reference_point_at(const Rendering& source, const Vec2d& pos, int* layer) {
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  const int x = static_cast<int>(std::lround(pos.x())), y = static_cast<int>(std::lround(pos.y()));
+  *layer = source.layer.contains(x, y) ? source.layer(x, y) : -1;
+  if (*layer < 0) return Vec2d(nan, nan);
+  const int x0 = static_cast<int>(std::floor(pos.x())), y0 = static_cast<int>(std::floor(pos.y()));
+  bool same = true;
+  for (int dy = 0; dy <= 1 && same; ++dy)
+    for (int dx = 0; dx <= 1 && same; ++dx)
+      same = source.layer.contains(x0 + dx, y0 + dy) && source.layer(x0 + dx, y0 + dy) == *layer;
+  if (!same) return Vec2d(source.reference(x, y, 0), source.reference(x, y, 1));
+  const double fx = pos.x() - x0, fy = pos.y() - y0;
+  Vec2d q = Vec2d::Zero();
+  for (int dy = 0; dy <= 1; ++dy)
+    for (int dx = 0; dx <= 1; ++dx) {
+      const double w = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
+      q += w * Vec2d(source.reference(x0 + dx, y0 + dy, 0), source.reference(x0 + dx, y0 + dy, 1));
+    }
+  return q;
+}
+
+/// Sparse matches → correspondences of the energy: each keypoint of the
+/// source image (the puppet rendered at some pose) becomes the reference
+/// point under it on the layer it shows (the rendering's inverse map), with
+/// the weight ω of its match.
+inline std::vector<Correspondence> to_correspondences(const ImageMatch& m, const Rendering& source,
                                                       double min_confidence) {
   std::vector<Correspondence> out;
   for (std::size_t q = 0; q < m.ref.size(); ++q) {
     const int p = m.result.corr[q];
     if (p < 0 || m.result.confidence[q] < min_confidence) continue;
-    const Vec2d r = m.ref[q].pos;
-    const int x = static_cast<int>(std::lround(r.x())), y = static_cast<int>(std::lround(r.y()));
-    if (!ref_layers.contains(x, y) || ref_layers(x, y) < 0) continue;
-    out.push_back({ref_layers(x, y), r, m.tgt[static_cast<std::size_t>(p)].pos, m.result.confidence[q]});
+    int layer = -1;
+    const Vec2d r = reference_point_at(source, m.ref[q].pos, &layer);
+    if (layer < 0 || !r.allFinite()) continue;
+    out.push_back({layer, r, m.tgt[static_cast<std::size_t>(p)].pos, m.result.confidence[q]});
   }
   return out;
 }
@@ -387,9 +440,16 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       // [choice] The first iteration has no soft masks yet: every layer is
       // matched within the whole character, still voting per layer.
       const std::vector<Mask> whole_masks(static_cast<std::size_t>(L), frame.mask);
-      const ImageMatch m = match_images(reference.color, reference.alpha, frame.rgb, frame.mask, matching,
-                                        &reference.layer, soft.empty() ? &whole_masks : &soft);
-      corrs = to_correspondences(m, reference.layer, options.min_match_confidence);
+      // Paper §4.1: the puppet deformed by the current parameters is the image matched.
+      // A fit that left the frame, or shrank to a speck, falls back on the drawing.
+      const bool try_posed = options.match_posed_from > 0 && it >= options.match_posed_from;
+      const Rendering posed = try_posed ? render(puppet, pose, at_frame) : Rendering{};
+      const bool match_posed =
+          try_posed && 10 * character_pixel_count(posed.alpha) >= character_pixel_count(frame.mask);
+      const Rendering& source = match_posed ? posed : reference;
+      const ImageMatch m = match_images(source.color, source.alpha, frame.rgb, frame.mask, matching, &source.layer,
+                                        soft.empty() ? &whole_masks : &soft);
+      corrs = to_correspondences(m, source, options.min_match_confidence);
     }
     // §2.2 dense registration.
     dense.tau_color = options.use_color ? options.tau_color_per_iteration * it : 0.0;
@@ -445,7 +505,8 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       }
     }
     const bool held = !rematch;
-    if (moved < options.rematch_until_px) rematch = false;
+    if (moved < options.rematch_until_px || (options.rematch_iterations > 0 && it >= options.rematch_iterations))
+      rematch = false;
     const bool settled_on_average = held && options.settled_mean_px > 0 && moved_mean < options.settled_mean_px;
     if (moved < options.convergence_px || (held && moved < options.settled_px) || settled_on_average) {
       out.converged = true;

@@ -132,7 +132,11 @@ inline Eigen::MatrixXf sift_descriptors(const CharacterImage& img, const std::ve
   if (K == 0) return out;
   const double rad_to_deg = 57.295779513082320876798154814105;
   // OpenCV: radius = 3 · (size / 2) · √2 · (4 + 1) / 2 ≈ 5.303 size.
-  const float size = static_cast<float>(std::max(0.5, o.sift_radius * img.diagonal / 5.3033));
+  // [choice] At least 1.5: cv::SIFT (OpenCV 4.6) corrupts the heap on windows
+  // of about a pixel (measured: size 0.85, a puppet fitted far off shrunk to
+  // 87×103 px); at most the crop's size.
+  const double largest = std::max(1, std::max(img.gray8.cols, img.gray8.rows));
+  const float size = static_cast<float>(std::clamp(o.sift_radius * img.diagonal / 5.3033, 1.5, largest));
   std::vector<cv::KeyPoint> kp;
   kp.reserve(keypoints.size());
   for (const Keypoint& k : keypoints) {

@@ -496,7 +496,11 @@ inline ImageMatch match_images(const ImageF& ref_rgb, const Mask& ref_mask, cons
   for (int y = 0; y < tgt_mask.height; ++y)
     for (int x = 0; x < tgt_mask.width; ++x) tgt_area += opaque(tgt_mask, x, y);
   if (tgt_area == 0) throw Error("", "match: the target mask has no opaque pixel");
-  tk.diagonal = ri.diagonal * std::sqrt(double(tgt_area) / double(ri.opaque_count));
+  if (ri.opaque_count == 0) throw Error("", "match: the reference mask has no opaque pixel");
+  // At most the target image's diagonal: a reference that shows a few pixels
+  // only would otherwise give radii (and SIFT windows) far beyond the image.
+  tk.diagonal = std::min(ri.diagonal * std::sqrt(double(tgt_area) / double(ri.opaque_count)),
+                         std::hypot(double(tgt_mask.width), double(tgt_mask.height)));
   const CharacterImage ti = prepare_character(tgt_rgb, tgt_mask, tk);
   out.diagonal = ri.diagonal;
   out.target_diagonal = ti.diagonal;
