@@ -5,11 +5,19 @@
 
 #include <cstdlib>
 #include <map>
+#include <sstream>
 #include <set>
 #include <string>
 #include <vector>
 
 namespace lpuppet::cli {
+
+/// A number as short as it prints (7, 0.5, 1000), for messages.
+inline std::string shortest(double v) {
+  std::ostringstream o;
+  o << v;
+  return o.str();
+}
 
 class Args {
  public:
@@ -74,7 +82,7 @@ class Args {
     char* end = nullptr;
     const double v = std::strtod(s.c_str(), &end);
     if (s.empty() || *end != '\0' || !(v >= lo && v <= hi))
-      throw Error("--" + n, "expects a number from " + std::to_string(lo) + " to " + std::to_string(hi) + ", got '" +
+      throw Error("--" + n, "expects a number from " + shortest(lo) + " to " + shortest(hi) + ", got '" +
                                 s + "'");
     return v;
   }
