@@ -11,7 +11,9 @@
 // at most N iterations a frame), w-pair-X (lpuppet with the pairwise weight of
 // Eq. 13 set to X instead of SPEC §2.3's 7), match-posed-from-N (the sparse
 // step matches the puppet posed by the last fit from iteration N on, 0: the
-// reference drawing always) (default: lpuppet,
+// reference drawing always), restart-X (a fit from the previous frame's
+// whose confidence is below X is tried once more from the reference pose; 0:
+// never) (default: lpuppet,
 // layered-rigid, floor; the single-layer models take ~25 s a frame). Frames: random poses of
 // the generator (limbs uniformly within ±90°, body ±15°, scale 0.9–1.1), each
 // fitted from the previous frame's fit, as `lpuppet fit` does. With the
@@ -130,6 +132,7 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
   if (method.rfind("match-posed-from-", 0) == 0) o.match_posed_from = std::atoi(method.c_str() + 17);
   if (method.rfind("rematch-", 0) == 0) o.rematch_iterations = std::atoi(method.c_str() + 8);
   if (method.rfind("w-pair-", 0) == 0) o.segmentation.w_pair = std::atof(method.c_str() + 7);
+  if (method.rfind("restart-", 0) == 0) o.restart_below_confidence = std::atof(method.c_str() + 8);
   Pose previous = Pose::reference(model.puppet);
   for (int i = 0; i < frames; ++i) {
     const TruthFrame f = render_truth(gc.truth, poses[static_cast<std::size_t>(i)], &puppet);

@@ -114,7 +114,7 @@ TEST_CASE("capture_pose: the rotation search's runners-up, solved, find a mostly
   const std::vector<int> only = {leg};
   auto leg_error = [&](int candidates) {
     CaptureOptions o;
-    o.retry_below_confidence = 0;
+    o.retry_below_confidence = o.restart_below_confidence = 0;
     o.dense.search_candidates = candidates;
     const CaptureResult r = capture_pose(puppet, Pose::reference(puppet), test::target_of(f), o);
     return std::pair(test::visible_error(puppet, r.pose, f, Vec2d::Zero(), &only).mean,
@@ -249,7 +249,7 @@ TEST_CASE("capture_pose: matching the puppet posed by the last fit (paper §4.1)
       CaptureOptions o;
       o.max_iterations = 2;
       o.rematch_until_px = 0;  // the second iteration matches again
-      o.retry_below_confidence = 0;
+      o.retry_below_confidence = o.restart_below_confidence = 0;
       o.match_posed_from = match_posed_from;
       const CaptureResult r = capture_pose(puppet, before.pose, test::target_of(f), o);
       double wrong = 0, all = 0;
@@ -291,6 +291,75 @@ TEST_CASE("capture_pose: confidence is higher for a frame of the puppet's own ch
   // The doubtful fit was retried (CaptureOptions::retry_below_confidence), the confident one not.
   CHECK(a.attempts == 1);
   CHECK(b.attempts > 1);
+}
+
+TEST_CASE("judged_pixels: bare pixels where a layer shows a part the drawing hid behind a nearer layer are left out") {
+  // The occlusion characters hide large parts of their layers behind nearer
+  // ones in the reference drawing: the layers' PNGs are transparent there.
+  const GeneratedCharacter& gc = test::character(CharacterKind::occlusion, 3);
+  const Puppet& puppet = test::built(CharacterKind::occlusion, 3);
+  const Rendering reference = composite_reference(puppet);
+  SUBCASE("at the reference pose nothing is bare: every character pixel is judged") {
+    const Mask j = detail::capture::judged_pixels(puppet, posed_vertices(puppet, Pose::reference(puppet)), reference,
+                                                  reference, reference.alpha);
+    for (std::size_t i = 0; i < j.data.size(); ++i) REQUIRE((j.data[i] != 0) == (reference.alpha.data[i] >= 128));
+  }
+  SUBCASE("at other poses: only bare character pixels, mostly of the parts the drawing hid") {
+    long unjudged = 0, hidden_in_drawing = 0, bare = 0;
+    for (std::uint64_t seed : {1u, 2u, 3u}) {
+      const TruthFrame f = render_truth(gc.truth, random_sequence(gc.truth, 1000 + seed, 1)[0], &puppet);
+      const Rendering r = render(puppet, f.pose, RenderOptions{f.alpha.width, f.alpha.height});
+      const Mask j = detail::capture::judged_pixels(puppet, posed_vertices(puppet, f.pose), r, reference, f.alpha);
+      for (int y = 0; y < j.height; ++y)
+        for (int x = 0; x < j.width; ++x) {
+          const bool character = f.alpha(x, y) >= 128, drawn = r.alpha(x, y) >= 128;
+          if (character && !drawn) ++bare;
+          if (j(x, y)) {
+            REQUIRE(character);
+            continue;
+          }
+          if (!character) continue;
+          REQUIRE(!drawn);  // a pixel the puppet draws is always judged
+          ++unjudged;
+          // What the truth shows there: a layer's point that the drawing hid behind a nearer layer.
+          const int l = f.labels(x, y);
+          const int qx = static_cast<int>(std::lround(f.reference(x, y, 0)));
+          const int qy = static_cast<int>(std::lround(f.reference(x, y, 1)));
+          if (l < 0 || !reference.layer.contains(qx, qy)) continue;
+          const int front = reference.layer(qx, qy);
+          hidden_in_drawing += puppet.layers[l].alpha(qx, qy) < 128 && front >= 0 &&
+                               puppet.layers[front].depth < puppet.layers[l].depth;
+        }
+    }
+    MESSAGE("3 poses of an occlusion character: " << bare << " character pixels the puppet leaves bare, " << unjudged
+                                                  << " of them not judged, " << hidden_in_drawing
+                                                  << " of those hidden in the drawing by the truth");
+    CHECK(unjudged > 200);
+    CHECK(unjudged < bare);
+    CHECK(hidden_in_drawing > 0.9 * unjudged);
+  }
+}
+
+TEST_CASE("capture_pose: a fit from another pose below restart_below_confidence is tried again, from there and from the reference") {
+  const GeneratedCharacter& gc = test::character(CharacterKind::articulated, kSeed);
+  const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
+  const std::vector<Pose> poses = random_sequence(gc.truth, 1007, 2);
+  const TruthFrame f = render_truth(gc.truth, poses[1], &puppet);
+  CaptureOptions o;
+  o.max_iterations = 4;
+  o.retry_below_confidence = 0;  // only the restart
+  o.restart_below_confidence = 0;
+  const CaptureResult plain = capture_pose(puppet, poses[0], test::target_of(f), o);
+  o.restart_below_confidence = 1.01;  // every fit is below it
+  const CaptureResult restarted = capture_pose(puppet, poses[0], test::target_of(f), o);
+  const CaptureResult from_reference = capture_pose(puppet, Pose::reference(puppet), test::target_of(f), o);
+  MESSAGE("confidence from the previous pose " << plain.confidence << ", with the restart " << restarted.confidence
+                                               << " (" << restarted.attempts << " attempts)");
+  CHECK(plain.attempts == 1);
+  CHECK(restarted.attempts >= 3);  // no fit reaches 1.01: both tries run
+  CHECK(restarted.attempts <= 4);  // plain squares from the start, the reference, and the run on of a winner
+  CHECK(restarted.confidence >= plain.confidence);
+  CHECK(from_reference.attempts == 1);  // a fit from the reference pose is not restarted there
 }
 
 TEST_CASE("max_vertex_motion and mean_vertex_motion: with a label image, only the vertices the frame shows count") {

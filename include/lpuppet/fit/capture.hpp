@@ -115,6 +115,13 @@ struct CaptureOptions {
   double correspondence_loss_px = 5;
   /// [choice] Below this confidence the fit is tried again (capture_pose); 0: never.
   double retry_below_confidence = 0.75;
+  /// [choice] A fit from a start other than the reference pose whose
+  /// confidence is at least retry_below_confidence but below this is tried
+  /// again, from the start with plain squares and from the reference pose
+  /// (capture_pose; 0: never): the previous frame's fit can hold a limb on
+  /// the wrong side of another, where the robust loss does not let the
+  /// matches pull it back.
+  double restart_below_confidence = 0.86;
   /// [choice] Retries also fit by colour alone, without the sparse matches
   /// (from `start` first, and from the reference last; capture_pose): where
   /// the layers have little texture the matches point anywhere
@@ -175,6 +182,10 @@ struct CaptureResult {
   /// In [0, 1]: the mean colour confidence c_{L(p)}(p) over the character
   /// times the overlap (IoU) of the fitted puppet with the character. Low
   /// when the fit is doubtful (for instance a frame of another character).
+  /// [choice] Both leave out the character pixels that the fitted puppet
+  /// leaves bare where a layer shows a part the reference drawing hid behind
+  /// a nearer layer (detail::capture::judged_pixels): the puppet cannot tell
+  /// what is there, so they speak neither for the fit nor against it.
   double confidence = 0;
   double color_agreement = 0, overlap = 0;  ///< its two factors
   int iterations = 0;
@@ -228,6 +239,35 @@ inline double mean_vertex_motion(const Puppet& puppet, const Pose& a, const Pose
   return n ? sum / static_cast<double>(n) : 0.0;
 }
 
+/// The character pixels a fit can be judged on (CaptureResult::confidence):
+/// 255 at every character pixel of the target except those the fitted
+/// puppet leaves bare (rendered alpha < 128) where the posed mesh of a layer
+/// puts one of its reference points that the reference drawing shows covered
+/// by a nearer layer: a part hidden in the drawing, transparent in the
+/// layer's PNG, that the frame may show.
+/// @param posed      per layer the posed mesh vertices (posed_vertices)
+/// @param fitted     the puppet rendered at that pose, target size
+/// @param reference  composite_reference(puppet)
+/// @param mask       W×H character mask of the target
+inline Mask judged_pixels(const Puppet& puppet, const std::vector<Eigen::MatrixX2d>& posed, const Rendering& fitted,
+                          const Rendering& reference, const Mask& mask) {
+  const int W = mask.width, H = mask.height;
+  Mask out(W, H, 1, 0);
+  for (std::size_t i = 0; i < mask.data.size(); ++i) out.data[i] = mask.data[i] >= 128 ? 255 : 0;
+  for (int l = 0; l < puppet.layer_count() && l < static_cast<int>(posed.size()); ++l) {
+    const Layer& layer = puppet.layers[static_cast<std::size_t>(l)];
+    detail::segment::for_each_covered_pixel(layer, posed[static_cast<std::size_t>(l)], W, H,
+                                            [&](int x, int y, double rx, double ry) {
+      if (!out(x, y) || fitted.alpha(x, y) >= 128) return;
+      const int ix = static_cast<int>(std::lround(rx)), iy = static_cast<int>(std::lround(ry));
+      if (!reference.layer.contains(ix, iy) || opaque(layer.alpha, ix, iy)) return;
+      const int front = reference.layer(ix, iy);
+      if (front >= 0 && front != l && puppet.layers[static_cast<std::size_t>(front)].depth < layer.depth) out(x, y) = 0;
+    });
+  }
+  return out;
+}
+
 inline double mask_iou(const Mask& a, const Mask& b) {
   long inter = 0, uni = 0;
   for (std::size_t i = 0; i < a.data.size() && i < b.data.size(); ++i) {
@@ -253,14 +293,10 @@ inline Vec2d reference_point_at(const Rendering& source, const Vec2d& pos, int* 
     for (int dx = 0; dx <= 1 && same; ++dx)
       same = source.layer.contains(x0 + dx, y0 + dy) && source.layer(x0 + dx, y0 + dy) == *layer;
   if (!same) return Vec2d(source.reference(x, y, 0), source.reference(x, y, 1));
-  const double fx = pos.x() - x0, fy = pos.y() - y0;
-  Vec2d q = Vec2d::Zero();
-  for (int dy = 0; dy <= 1; ++dy)
-    for (int dx = 0; dx <= 1; ++dx) {
-      const double w = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
-      q += w * Vec2d(source.reference(x0 + dx, y0 + dy, 0), source.reference(x0 + dx, y0 + dy, 1));
-    }
-  return q;
+  // All four pixels around pos show the layer: the inverse map, bilinearly.
+  double q[2];
+  sample_bilinear<double>(source.reference, pos.x(), pos.y(), q);
+  return Vec2d(q[0], q[1]);
 }
 
 /// Sparse matches → correspondences of the energy: each keypoint of the
@@ -339,7 +375,10 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 /// squares on the correspondences; then, if it did not start there, from the
 /// reference pose as the first fit, with plain squares and by colour alone; a retry
 /// more confident than the first fit is run on to max_iterations, and the most
-/// confident fit is returned.
+/// confident fit is returned. A fit from a start other than the reference
+/// that is confident but less than options.restart_below_confidence is tried
+/// again the same way, from `start` with plain squares, then from the
+/// reference pose, until one reaches restart_below_confidence.
 /// @param puppet    a built puppet
 /// @param start     the starting pose Θ_0 (the reference, or the fit of the frame this one follows)
 /// @param frame     the target: RGB and the character mask (any size)
@@ -348,23 +387,31 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
                                   const CaptureOptions& options = {}, const CaptureCallback& progress = {}) {
   const auto t0 = std::chrono::steady_clock::now();
   CaptureResult best = detail::capture::capture_once(puppet, start, frame, options, progress);
-  if (best.cancelled || !(best.confidence < options.retry_below_confidence)) return best;
+  const Pose reference = Pose::reference(puppet);
+  bool at_reference = true;
+  for (std::size_t l = 0; l < start.layers.size(); ++l)
+    at_reference = at_reference && start.layers[l].isZero() && start.scale == 1.0;
+  const bool doubtful = best.confidence < options.retry_below_confidence;
+  const bool restart = !doubtful && !at_reference && best.confidence < options.restart_below_confidence;
+  if (best.cancelled || !(doubtful || restart)) return best;
   std::vector<std::pair<Pose, CaptureOptions>> tries;
   CaptureOptions plain = options;
   plain.correspondence_loss_px = 0;
   CaptureOptions colour_alone = options;
   colour_alone.use_correspondences = false;
   const bool colour_retry = options.retry_without_correspondences && options.use_correspondences;
-  if (colour_retry) tries.emplace_back(start, colour_alone);
-  if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);
-  const Pose reference = Pose::reference(puppet);
-  bool at_reference = true;
-  for (std::size_t l = 0; l < start.layers.size(); ++l)
-    at_reference = at_reference && start.layers[l].isZero() && start.scale == 1.0;
-  if (!at_reference) {
-    tries.emplace_back(reference, options), tries.emplace_back(reference, plain);
-    if (colour_retry) tries.emplace_back(reference, colour_alone);
+  if (restart) {
+    if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);
+    tries.emplace_back(reference, options);
+  } else {
+    if (colour_retry) tries.emplace_back(start, colour_alone);
+    if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);
+    if (!at_reference) {
+      tries.emplace_back(reference, options), tries.emplace_back(reference, plain);
+      if (colour_retry) tries.emplace_back(reference, colour_alone);
+    }
   }
+  const double enough = restart ? options.restart_below_confidence : options.retry_below_confidence;
   int attempts = 1;
   const CaptureOptions* winner = nullptr;  // options of the best retry, if one beats the first fit
   for (const auto& [s, o] : tries) {
@@ -374,7 +421,7 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
     ++attempts;
     if (r.cancelled) return r;
     if (r.confidence > best.confidence) best = std::move(r), winner = &o;
-    if (!(best.confidence < options.retry_below_confidence)) break;
+    if (!(best.confidence < enough)) break;
   }
   if (winner && !best.converged && best.iterations < options.max_iterations) {
     // Run the winning retry on from its pose and iteration (matches and soft masks made afresh).
@@ -433,6 +480,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
   ImageMatchOptions matching = options.matching;
   matching.match.threads = options.threads;
 
+  const long frame_pixels = character_pixel_count(frame.mask);
   bool rematch = true;
   for (int it = std::max(1, first_iteration); it <= std::max(1, options.max_iterations); ++it) {
     // §2.1 sparse correspondence; per layer inside the soft masks from the second iteration.
@@ -445,7 +493,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       const bool try_posed = options.match_posed_from > 0 && it >= options.match_posed_from;
       const Rendering posed = try_posed ? render(puppet, pose, at_frame) : Rendering{};
       const bool match_posed =
-          try_posed && 10 * character_pixel_count(posed.alpha) >= character_pixel_count(frame.mask);
+          try_posed && 10 * character_pixel_count(posed.alpha) >= frame_pixels;
       const Rendering& source = match_posed ? posed : reference;
       const ImageMatch m = match_images(source.color, source.alpha, frame.rgb, frame.mask, matching, &source.layer,
                                         soft.empty() ? &whole_masks : &soft);
@@ -523,18 +571,27 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
   out.energy = energy_terms(puppet, pose, whole, corrs, layer_targets);
   out.energy.tau_color = dense.tau_color, out.energy.tau_corrs = dense.tau_corrs;
   out.energy.tau_joint = dense.tau_joint, out.energy.tau_arap = dense.tau_arap;
-  // Confidence: colour agreement of the labelled layers × overlap.
+  // Confidence: colour agreement of the labelled layers × overlap, over the
+  // pixels the puppet can be judged on.
+  const Mask judged = judged_pixels(puppet, posed_vertices(puppet, pose), out.rendering, reference, frame.mask);
   double agree = 0;
-  long n = 0;
+  long n = 0, inter = 0, uni = 0;
   for (int y = 0; y < H; ++y)
     for (int x = 0; x < W; ++x) {
-      if (frame.mask(x, y) < 128) continue;
+      const bool drawn = out.rendering.alpha(x, y) >= 128;
+      if (frame.mask(x, y) < 128) {
+        uni += drawn;
+        continue;
+      }
+      if (!judged(x, y)) continue;
       const int l = seg.labels(x, y);
       agree += l >= 0 ? seg.confidence[static_cast<std::size_t>(l)](x, y) : 0.0;
       ++n;
+      inter += drawn;
+      ++uni;
     }
   out.color_agreement = n > 0 ? agree / double(n) : 0.0;
-  out.overlap = mask_iou(out.rendering.alpha, frame.mask);
+  out.overlap = uni > 0 ? double(inter) / double(uni) : 0.0;
   out.confidence = std::clamp(out.color_agreement * out.overlap, 0.0, 1.0);
   out.seconds = elapsed();
   return out;
