@@ -189,7 +189,7 @@ struct CaptureResult {
   double confidence = 0;
   double color_agreement = 0, overlap = 0;  ///< its two factors
   int iterations = 0;
-  int attempts = 1;  ///< fits tried (retries of a doubtful fit included; see retry_below_confidence)
+  int attempts = 1;  ///< fits tried (retries of a doubtful fit and restarts included; see retry_below_confidence, restart_below_confidence)
   bool converged = false;
   bool cancelled = false;
   double seconds = 0;
