@@ -12,8 +12,8 @@
 // Eq. 13 set to X instead of SPEC §2.3's 7), match-posed-from-N (the sparse
 // step matches the puppet posed by the last fit from iteration N on, 0: the
 // reference drawing always), restart-X (a fit from the previous frame's
-// whose confidence is below X is tried once more from the reference pose; 0:
-// never) (default: lpuppet,
+// whose confidence is below X is tried again with plain squares and from the
+// reference pose; 0: never) (default: lpuppet,
 // layered-rigid, floor; the single-layer models take ~25 s a frame). Frames: random poses of
 // the generator (limbs uniformly within ±90°, body ±15°, scale 0.9–1.1), each
 // fitted from the previous frame's fit, as `lpuppet fit` does. With the

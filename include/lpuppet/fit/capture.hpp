@@ -268,10 +268,13 @@ inline Mask judged_pixels(const Puppet& puppet, const std::vector<Eigen::MatrixX
   return out;
 }
 
-inline double mask_iou(const Mask& a, const Mask& b) {
+/// IoU of two masks (>= 128). With `judged` (judged_pixels), the pixels of b
+/// that a leaves bare count only where judged is non-zero.
+inline double mask_iou(const Mask& a, const Mask& b, const Mask* judged = nullptr) {
   long inter = 0, uni = 0;
   for (std::size_t i = 0; i < a.data.size() && i < b.data.size(); ++i) {
     const bool x = a.data[i] >= 128, y = b.data[i] >= 128;
+    if (y && !x && judged && !judged->data[i]) continue;
     inter += x && y;
     uni += x || y;
   }
@@ -575,23 +578,16 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
   // pixels the puppet can be judged on.
   const Mask judged = judged_pixels(puppet, posed_vertices(puppet, pose), out.rendering, reference, frame.mask);
   double agree = 0;
-  long n = 0, inter = 0, uni = 0;
+  long n = 0;
   for (int y = 0; y < H; ++y)
     for (int x = 0; x < W; ++x) {
-      const bool drawn = out.rendering.alpha(x, y) >= 128;
-      if (frame.mask(x, y) < 128) {
-        uni += drawn;
-        continue;
-      }
-      if (!judged(x, y)) continue;
+      if (!judged(x, y)) continue;  // background, or not to be judged
       const int l = seg.labels(x, y);
       agree += l >= 0 ? seg.confidence[static_cast<std::size_t>(l)](x, y) : 0.0;
       ++n;
-      inter += drawn;
-      ++uni;
     }
   out.color_agreement = n > 0 ? agree / double(n) : 0.0;
-  out.overlap = uni > 0 ? double(inter) / double(uni) : 0.0;
+  out.overlap = mask_iou(out.rendering.alpha, frame.mask, &judged);
   out.confidence = std::clamp(out.color_agreement * out.overlap, 0.0, 1.0);
   out.seconds = elapsed();
   return out;
