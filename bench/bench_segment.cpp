@@ -1,4 +1,5 @@
-// Hard segmentation (SPEC §2.3): our Boykov–Kolmogorov max-flow against
+// Hard segmentation (SPEC §2.3): our Boykov–Kolmogorov max-flow (MaxFlow on
+// the general graph, GridMaxFlow with the grid's structure implied) against
 // OpenCV's cv::detail::GCGraph on an identical image graph (300 x 400, all
 // pixel pairs within 3 px), and α-expansion for 8 labels on a 300 x 400 frame,
 // with and without a band around the label boundaries.
@@ -125,10 +126,22 @@ void bench_maxflow(int reps) {
     ct[static_cast<std::size_t>(p)] = -std::log(pf);
   }
 
-  std::vector<double> tb, tc, gb, gc, rb, rc;
-  double ours_flow = 0, cv_flow = 0, reused_flow = 0;
-  int ours_fg = 0, cv_fg = 0;
+  // The grid's offsets (each pair once) and the offset of every edge.
+  std::vector<std::pair<int, int>> offsets;
+  for (int dy = 0; dy <= 3; ++dy)
+    for (int dx = -3; dx <= 3; ++dx)
+      if ((dy > 0 || dx > 0) && dx * dx + dy * dy <= 9) offsets.emplace_back(dx, dy);
+  std::vector<int> edge_offset(edges.size());
+  for (std::size_t e = 0; e < edges.size(); ++e) {
+    const int dx = edges[e].j % kW - edges[e].i % kW, dy = edges[e].j / kW - edges[e].i / kW;
+    edge_offset[e] = static_cast<int>(std::find(offsets.begin(), offsets.end(), std::make_pair(dx, dy)) - offsets.begin());
+  }
+
+  std::vector<double> tb, tc, gb, gc, rb, rc, db, dc, eb, ec;
+  double ours_flow = 0, cv_flow = 0, reused_flow = 0, grid_flow = 0, grid_reused_flow = 0;
+  int ours_fg = 0, cv_fg = 0, grid_fg = 0;
   MaxFlow<double> reused(n, static_cast<int>(edges.size()));
+  GridMaxFlow<double> grid_reused(kW, kH, offsets);
   for (int rep = 0; rep <= reps; ++rep) {  // rep 0: warm-up
     {
       auto t0 = Clock::now();
@@ -156,6 +169,30 @@ void bench_maxflow(int reps) {
       const double c = since(t0);
       if (rep) rb.push_back(b), rc.push_back(c);
     }
+    {  // the grid: a fresh object, then one object for every run
+      auto t0 = Clock::now();
+      GridMaxFlow<double> g(kW, kH, offsets);
+      for (int p = 0; p < n; ++p) g.add_tedge(p, cs[static_cast<std::size_t>(p)], ct[static_cast<std::size_t>(p)]);
+      for (std::size_t e = 0; e < edges.size(); ++e) g.add_edge(edges[e].i, edge_offset[e], edges[e].weight, edges[e].weight);
+      const double b = since(t0);
+      t0 = Clock::now();
+      grid_flow = g.maxflow();
+      const double c = since(t0);
+      grid_fg = 0;
+      for (int p = 0; p < n; ++p) grid_fg += g.what_segment(p) == GridMaxFlow<double>::SOURCE;
+      if (rep) db.push_back(b), dc.push_back(c);
+
+      t0 = Clock::now();
+      grid_reused.clear();
+      for (int p = 0; p < n; ++p) grid_reused.add_tedge(p, cs[static_cast<std::size_t>(p)], ct[static_cast<std::size_t>(p)]);
+      for (std::size_t e = 0; e < edges.size(); ++e)
+        grid_reused.add_edge(edges[e].i, edge_offset[e], edges[e].weight, edges[e].weight);
+      const double b2 = since(t0);
+      t0 = Clock::now();
+      grid_reused_flow = grid_reused.maxflow();
+      const double c2 = since(t0);
+      if (rep) eb.push_back(b2), ec.push_back(c2);
+    }
     {
       auto t0 = Clock::now();
       cv::detail::GCGraph<double> g(static_cast<unsigned>(n), static_cast<unsigned>(2 * edges.size()));
@@ -171,7 +208,9 @@ void bench_maxflow(int reps) {
       if (rep) gb.push_back(b), gc.push_back(c);
     }
   }
-  const double rel = std::max(std::abs(ours_flow - cv_flow), std::abs(reused_flow - cv_flow)) / std::abs(cv_flow);
+  const double rel = std::max({std::abs(ours_flow - cv_flow), std::abs(reused_flow - cv_flow), std::abs(grid_flow - cv_flow),
+                               std::abs(grid_reused_flow - cv_flow)}) /
+                     std::abs(cv_flow);
   std::printf("### Max-flow: %d x %d grid, all pairs within 3 px (%zu edges), double capacities, median of %d\n\n", kH,
               kW, edges.size(), reps);
   std::printf("| | build (ms) | maxflow (ms) | total (ms) | flow | source side (px) |\n|---|---:|---:|---:|---:|---:|\n");
@@ -179,8 +218,16 @@ void bench_maxflow(int reps) {
               1e3 * (median(tb) + median(tc)), ours_flow, ours_fg);
   std::printf("| lpuppet::MaxFlow, object reused (clear) | %.1f | %.1f | %.1f | %.6f | |\n", 1e3 * median(rb),
               1e3 * median(rc), 1e3 * (median(rb) + median(rc)), reused_flow);
+  std::printf("| lpuppet::GridMaxFlow | %.1f | %.1f | %.1f | %.6f | %d |\n", 1e3 * median(db), 1e3 * median(dc),
+              1e3 * (median(db) + median(dc)), grid_flow, grid_fg);
+  std::printf("| lpuppet::GridMaxFlow, object reused (clear) | %.1f | %.1f | %.1f | %.6f | |\n", 1e3 * median(eb),
+              1e3 * median(ec), 1e3 * (median(eb) + median(ec)), grid_reused_flow);
   std::printf("| cv::detail::GCGraph | %.1f | %.1f | %.1f | %.6f | %d |\n", 1e3 * median(gb), 1e3 * median(gc),
               1e3 * (median(gb) + median(gc)), cv_flow, cv_fg);
+  std::printf("\nagainst GCGraph (time ratio, lower is faster): MaxFlow %.2fx the cut, %.2fx with the build; GridMaxFlow %.2fx the "
+              "cut, %.2fx with the build\n",
+              median(tc) / median(gc), (median(tb) + median(tc)) / (median(gb) + median(gc)), median(dc) / median(gc),
+              (median(db) + median(dc)) / (median(gb) + median(gc)));
   std::printf("\nrelative flow difference %.2e (%s); build = node, terminal and edge calls (capacities computed beforehand), "
               "fresh objects unless said otherwise\n\n", rel, rel <= 1e-6 ? "ok" : "MISMATCH");
 }

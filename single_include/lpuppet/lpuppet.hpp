@@ -6311,102 +6311,24 @@ inline ImageMatch match_images(const ImageF& ref_rgb, const Mask& ref_mask, cons
 /// current flow and search trees (the authors' tree reuse; Kohli & Torr,
 /// "Efficiently solving dynamic Markov random fields using graph cuts", ICCV
 /// 2005); edges added after a maxflow() keep the flow but rebuild the trees.
+#include <cstdlib>
 
 namespace lpuppet {
 
-/// Max-flow / min-cut with capacities of type Cap (a signed integer or a
-/// floating-point type).
-///
-/// Terminal capacities are energies: add_tedge(i, a, b) makes "i on the sink
-/// side" cost a and "i on the source side" cost b; only a - b is stored, the
-/// rest is a constant of every cut (so negative values are allowed). Edge
-/// capacities must be non-negative. For floating point an arc counts as
-/// saturated when its residual is at most epsilon() (by default 64 machine
-/// epsilons times the largest capacity seen), so the returned cut exceeds the
-/// flow by at most a few epsilons per cut arc.
-///
-/// Memory: the arcs are kept in pairs as they are added (sister of arc a is
-/// a ^ 1), each in a list of its tail: 32 bytes per edge and 32 per node for
-/// double, as the authors' Graph. clear() keeps the memory for the next graph
-/// (on a fresh object most of the build time is the system handing out new
-/// memory).
-///
-/// Example:
-///
-///     MaxFlow<double> g(2, 1);
-///     g.add_nodes(2);
-///     g.add_tedge(0, 3, 1);      // s->0: 3, 0->t: 1
-///     g.add_tedge(1, 0, 4);      // 1->t: 4
-///     g.add_edge(0, 1, 2, 0);    // 0->1: 2
-///     double f = g.maxflow();    // 3
-///     bool sink = g.what_segment(1) == MaxFlow<double>::SINK;  // true
-template <class Cap>
-class MaxFlow {
+namespace detail {
+
+/// The Boykov–Kolmogorov search of MaxFlow and GridMaxFlow over nodes
+/// 0 .. node_count() - 1, the arcs kept by `Arcs` (ListArcs or GridArcs):
+/// Arcs::View gives first(i) / next(a) (the arcs out of node i, next -1 at
+/// the end), head(a), sister(a) (the reverse arc) and r(a) (the residual,
+/// by reference), with raw pointers so that the loops below compile as if
+/// written for one layout.
+template <class Cap, class Arcs>
+class BkMaxFlow {
   static_assert(std::is_arithmetic_v<Cap> && std::is_signed_v<Cap>, "MaxFlow: Cap must be a signed arithmetic type");
 
  public:
   enum Segment { SOURCE = 0, SINK = 1 };
-
-  MaxFlow() = default;
-  /// @param nodes, edges  expected numbers (see reserve)
-  MaxFlow(int nodes, int edges) { reserve(nodes, edges); }
-
-  /// Reserves memory for `nodes` nodes and `edges` edges (each edge is two arcs).
-  void reserve(int nodes, int edges) {
-    nodes_.reserve(static_cast<std::size_t>(std::max(nodes, 0)));
-    tr_.reserve(static_cast<std::size_t>(std::max(nodes, 0)));
-    first_.reserve(static_cast<std::size_t>(std::max(nodes, 0)));
-    arcs_.reserve(2 * static_cast<std::size_t>(std::max(edges, 0)));
-  }
-
-  /// Adds n nodes with no terminal capacity.
-  /// @return the index of the first new node (nodes are numbered 0, 1, ... in order)
-  int add_nodes(int n) {
-    if (n < 0) throw std::invalid_argument("MaxFlow::add_nodes: negative count");
-    structure_changes();
-    const int first = node_count();
-    nodes_.resize(nodes_.size() + static_cast<std::size_t>(n), Node());
-    tr_.resize(nodes_.size(), Cap(0));
-    first_.resize(nodes_.size(), -1);
-    return first;
-  }
-  int add_node() { return add_nodes(1); }
-
-  /// Adds terminal capacities of node i: cap_source on source->i (paid when i
-  /// ends on the sink side) and cap_sink on i->sink (paid on the source side).
-  /// Additive, may be called many times per node, values may be negative (see
-  /// the class comment). After maxflow() the node is marked for maxflow(true).
-  void add_tedge(int i, Cap cap_source, Cap cap_sink) {
-    check_node(i, "add_tedge");
-    Cap& tr = tr_[static_cast<std::size_t>(i)];
-    if (tr > 0)
-      cap_source += tr;
-    else
-      cap_sink -= tr;
-    flow_ += std::min(cap_source, cap_sink);
-    tr = cap_source - cap_sink;
-    note_scale(tr);
-    if (solved_) mark_node(i);
-  }
-
-  /// Adds the edge i->j with capacity cap and j->i with rev_cap (both >= 0).
-  /// Edges may be parallel; i == j is ignored (never cut). Added after a
-  /// maxflow(), the flow so far is kept and the search trees are rebuilt.
-  void add_edge(int i, int j, Cap cap, Cap rev_cap) {
-    check_node(i, "add_edge");
-    check_node(j, "add_edge");
-    if (!(cap >= 0) || !(rev_cap >= 0)) throw std::invalid_argument("MaxFlow::add_edge: negative or NaN capacity");
-    if (i == j) return;
-    structure_changes();
-    const int a = static_cast<int>(arcs_.size());
-    int& fi = first_[static_cast<std::size_t>(i)];
-    int& fj = first_[static_cast<std::size_t>(j)];
-    arcs_.push_back(Arc{j, fi, cap});
-    fi = a;
-    arcs_.push_back(Arc{i, fj, rev_cap});
-    fj = a + 1;
-    note_scale(cap > rev_cap ? cap : rev_cap);
-  }
 
   /// Computes the maximum flow (the minimum cut value, including the
   /// constants of add_tedge). With reuse_trees, after a previous maxflow()
@@ -6428,50 +6350,8 @@ class MaxFlow {
     return flow_;
   }
 
-  /// The side of node i in the minimum cut of the last maxflow(): SOURCE for
-  /// the nodes of the source tree, SINK for those of the sink tree, and
-  /// default_segment for nodes in neither (both choices give a minimum cut).
-  Segment what_segment(int i, Segment default_segment = SOURCE) const {
-    check_node(i, "what_segment");
-    const Node& v = nodes_[static_cast<std::size_t>(i)];
-    if (v.parent == kFree) return default_segment;
-    return v.sink ? SINK : SOURCE;
-  }
-
-  /// Marks node i as changed for the next maxflow(true) (add_tedge does so itself).
-  void mark_node(int i) {
-    check_node(i, "mark_node");
-    Node& v = nodes_[static_cast<std::size_t>(i)];
-    if (!v.marked) {
-      v.marked = 1;
-      marked_.push_back(i);
-    }
-  }
-
-  /// Removes all nodes and edges; the memory is kept for the next graph.
-  void clear() {
-    nodes_.clear();
-    tr_.clear();
-    first_.clear();
-    arcs_.clear();
-    marked_.clear();
-    orphans_.clear();
-    solved_ = false;
-    flow_ = 0;
-    scale_ = 0;
-  }
-  /// The same as clear() (the name in Boykov & Kolmogorov's Graph).
-  void reset() { clear(); }
-
-  int node_count() const { return static_cast<int>(nodes_.size()); }
-  int edge_count() const { return static_cast<int>(arcs_.size() / 2); }
   /// The flow so far (the value of the last maxflow(), plus later add_tedge constants).
   Cap flow() const { return flow_; }
-  /// Residual terminal capacity of node i: > 0 towards the source, < 0 towards the sink.
-  Cap terminal_residual(int i) const {
-    check_node(i, "terminal_residual");
-    return tr_[static_cast<std::size_t>(i)];
-  }
 
   /// Capacity scaling (Juan & Boykov, "Capacity scaling for graph cuts in
   /// vision", ICCV 2007): maxflow() first runs `phases` searches that only
@@ -6493,7 +6373,7 @@ class MaxFlow {
   /// The saturation threshold the next maxflow() uses.
   Cap epsilon() const { return saturation_epsilon(); }
 
- private:
+ protected:
   static constexpr int kFree = -1;      // in no tree
   static constexpr int kTerminal = -2;  // a tree root, attached to its terminal
   static constexpr int kOrphan = -3;    // lost its parent, waiting for adoption
@@ -6507,14 +6387,49 @@ class MaxFlow {
     std::uint8_t sink = 0;    // tree: 0 source, 1 sink
     std::uint8_t marked = 0;  // changed since the last maxflow()
   };
-  struct Arc {
-    int head;  // the node it points to (its tail is the head of its sister a ^ 1)
-    int next;  // next arc of the tail's list, -1 at the end
-    Cap r;     // residual capacity
-  };
 
-  void check_node(int i, const char* what) const {
-    if (i < 0 || i >= node_count()) throw std::out_of_range(std::string("MaxFlow::") + what + ": node index");
+  int nodes() const { return static_cast<int>(nodes_.size()); }
+
+  void resize_nodes(std::size_t n) {
+    nodes_.resize(n, Node());
+    tr_.resize(n, Cap(0));
+  }
+
+  // Terminal capacities of (internal) node i; see MaxFlow::add_tedge.
+  void add_terminal(int i, Cap cap_source, Cap cap_sink) {
+    Cap& tr = tr_[static_cast<std::size_t>(i)];
+    if (tr > 0)
+      cap_source += tr;
+    else
+      cap_sink -= tr;
+    flow_ += std::min(cap_source, cap_sink);
+    tr = cap_source - cap_sink;
+    note_scale(tr);
+    if (solved_) mark(i);
+  }
+
+  Segment segment_of(int i, Segment default_segment) const {
+    const Node& v = nodes_[static_cast<std::size_t>(i)];
+    if (v.parent == kFree) return default_segment;
+    return v.sink ? SINK : SOURCE;
+  }
+
+  void mark(int i) {
+    Node& v = nodes_[static_cast<std::size_t>(i)];
+    if (!v.marked) {
+      v.marked = 1;
+      marked_.push_back(i);
+    }
+  }
+
+  void clear_core() {
+    nodes_.clear();
+    tr_.clear();
+    marked_.clear();
+    orphans_.clear();
+    solved_ = false;
+    flow_ = 0;
+    scale_ = 0;
   }
 
   void note_scale(Cap c) {
@@ -6525,6 +6440,20 @@ class MaxFlow {
       (void)c;
     }
   }
+
+  // Before the arcs change on a solved graph: the residuals are the
+  // capacities of the rest of the problem; the trees are regrown.
+  void structure_changes() {
+    solved_ = false;
+    for (const int i : marked_) nodes_[static_cast<std::size_t>(i)].marked = 0;
+    marked_.clear();
+  }
+
+  Arcs arcs_;
+  std::vector<Node> nodes_;
+  std::vector<Cap> tr_;  // residual terminal capacity: > 0 to the source, < 0 to the sink
+
+ private:
   Cap saturation_epsilon() const {
     if constexpr (std::is_floating_point_v<Cap>) {
       if (user_eps_ >= 0) return user_eps_;
@@ -6532,14 +6461,6 @@ class MaxFlow {
     } else {
       return Cap(0);
     }
-  }
-
-  // Before nodes or edges are added to a solved graph: the residuals are
-  // the capacities of the rest of the problem; the trees are regrown.
-  void structure_changes() {
-    solved_ = false;
-    for (const int i : marked_) nodes_[static_cast<std::size_t>(i)].marked = 0;
-    marked_.clear();
   }
 
   // ---- active queue (FIFO; a node is queued iff next != -1) ----
@@ -6575,8 +6496,7 @@ class MaxFlow {
   }
 
   void scaling_phases() {
-    Cap U = 0;
-    for (const Arc& a : arcs_) U = std::max(U, a.r);
+    const Cap U = arcs_.max_residual();
     const Cap eps = eps_;
     double threshold = static_cast<double>(U);
     for (int k = 0; k < scaling_phases_; ++k) {
@@ -6618,7 +6538,7 @@ class MaxFlow {
   // the matching tree (its children orphaned when it switches trees), one
   // without becomes an orphan; then the orphans are adopted.
   void reuse_init() {
-    Arc* const A = arcs_.data();
+    const auto G = arcs_.view();
     queue_first_ = queue_last_ = -1;
     orphans_.clear();
     ++time_;
@@ -6634,12 +6554,12 @@ class MaxFlow {
       const std::uint8_t to_sink = static_cast<std::uint8_t>(tr < 0);
       if (v.parent == kFree || v.sink != to_sink) {
         v.sink = to_sink;
-        for (int a = first_[static_cast<std::size_t>(i)]; a >= 0; a = A[a].next) {
-          const int j = A[a].head, s = a ^ 1;
+        for (int a = G.first(i); a >= 0; a = G.next(a)) {
+          const int j = G.head(a), s = G.sister(a);
           Node& u = nodes_[static_cast<std::size_t>(j)];
           if (u.marked) continue;
           if (u.parent == s) set_orphan(j);
-          const Cap toward = to_sink ? A[s].r : A[a].r;  // residual towards i's new terminal
+          const Cap toward = to_sink ? G.r(s) : G.r(a);  // residual towards i's new terminal
           if (u.parent != kFree && u.sink != to_sink && toward > eps_) set_active(j);
         }
       }
@@ -6658,9 +6578,8 @@ class MaxFlow {
   // neighbour became free). On dense neighbourhoods this saves most of the
   // arc scans.
   void run() {
-    Arc* const A = arcs_.data();
+    const auto G = arcs_.view();
     Node* const N = nodes_.data();
-    const int* const F = first_.data();
     const Cap eps = eps_;
     int resume = -1;  // arc of the current node to continue from
     current_ = -1;
@@ -6676,7 +6595,7 @@ class MaxFlow {
           current_ = -1;
           break;
         }
-        resume = F[i];
+        resume = G.first(i);
         rescan_ = false;
       }
       current_ = i;
@@ -6687,35 +6606,37 @@ class MaxFlow {
       int middle = -1;  // arc from a source-tree node to a sink-tree node
       int a = resume;
       if (!vi.sink) {
-        for (; a >= 0; a = A[a].next) {
-          if (!(A[a].r > eps)) continue;
-          Node& vj = N[A[a].head];
+        for (; a >= 0; a = G.next(a)) {
+          if (!(G.r(a) > eps)) continue;
+          const int j = G.head(a);
+          Node& vj = N[j];
           if (vj.parent == kFree) {
             vj.sink = 0;
-            vj.parent = a ^ 1;
+            vj.parent = G.sister(a);
             vj.ts = vi.ts;
             vj.dist = vi.dist + 1;
-            set_active(A[a].head);
+            set_active(j);
           } else if (vj.sink) {
             middle = a;
             break;
           } else if (vj.ts <= vi.ts && vj.dist > vi.dist + 1) {
-            vj.parent = a ^ 1;  // a strictly shorter way to the source
+            vj.parent = G.sister(a);  // a strictly shorter way to the source
             vj.ts = vi.ts;
             vj.dist = vi.dist + 1;
           }
         }
       } else {
-        for (; a >= 0; a = A[a].next) {
-          const int s = a ^ 1;
-          if (!(A[s].r > eps)) continue;
-          Node& vj = N[A[a].head];
+        for (; a >= 0; a = G.next(a)) {
+          const int s = G.sister(a);
+          if (!(G.r(s) > eps)) continue;
+          const int j = G.head(a);
+          Node& vj = N[j];
           if (vj.parent == kFree) {
             vj.sink = 1;
             vj.parent = s;
             vj.ts = vi.ts;
             vj.dist = vi.dist + 1;
-            set_active(A[a].head);
+            set_active(j);
           } else if (!vj.sink) {
             middle = s;
             break;
@@ -6742,30 +6663,30 @@ class MaxFlow {
   // Pushes the bottleneck along source -> ... -> tail(middle) -> head(middle)
   // -> ... -> sink; nodes whose tree arc (or terminal) saturates become orphans.
   void augment(int middle) {
-    Arc* const A = arcs_.data();
+    const auto G = arcs_.view();
     Node* const N = nodes_.data();
-    const int ms = middle ^ 1;
-    const int s0 = A[ms].head, t0 = A[middle].head;
-    Cap b = A[middle].r;
+    const int ms = G.sister(middle);
+    const int s0 = G.head(ms), t0 = G.head(middle);
+    Cap b = G.r(middle);
     int i = s0;
-    for (int p; (p = N[i].parent) != kTerminal; i = A[p].head) b = std::min(b, A[p ^ 1].r);
+    for (int p; (p = N[i].parent) != kTerminal; i = G.head(p)) b = std::min(b, G.r(G.sister(p)));
     Cap* const T = tr_.data();
     b = std::min(b, T[i]);
     i = t0;
-    for (int p; (p = N[i].parent) != kTerminal; i = A[p].head) b = std::min(b, A[p].r);
+    for (int p; (p = N[i].parent) != kTerminal; i = G.head(p)) b = std::min(b, G.r(p));
     b = std::min(b, -T[i]);
 
-    A[ms].r += b;
-    A[middle].r -= b;
+    G.r(ms) += b;
+    G.r(middle) -= b;
     i = s0;
     for (;;) {
       const int p = N[i].parent;
       if (p == kTerminal) break;
-      Arc& down = A[p ^ 1];
-      A[p].r += b;
-      down.r -= b;
-      const int next = A[p].head;
-      if (!(down.r > eps_)) set_orphan(i);
+      Cap& down = G.r(G.sister(p));
+      G.r(p) += b;
+      down -= b;
+      const int next = G.head(p);
+      if (!(down > eps_)) set_orphan(i);
       i = next;
     }
     T[i] -= b;
@@ -6774,10 +6695,10 @@ class MaxFlow {
     for (;;) {
       const int p = N[i].parent;
       if (p == kTerminal) break;
-      A[p].r -= b;
-      A[p ^ 1].r += b;
-      const int next = A[p].head;
-      if (!(A[p].r > eps_)) set_orphan(i);
+      G.r(p) -= b;
+      G.r(G.sister(p)) += b;
+      const int next = G.head(p);
+      if (!(G.r(p) > eps_)) set_orphan(i);
       i = next;
     }
     T[i] += b;
@@ -6796,14 +6717,14 @@ class MaxFlow {
   // one, i becomes free: its children become orphans and its tree neighbours
   // that could reach it are activated.
   void process_orphan(int i) {
-    Arc* const A = arcs_.data();
+    const auto G = arcs_.view();
     Node* const N = nodes_.data();
     const std::uint8_t sink = N[i].sink;
     int best = -1, best_d = kInfiniteDistance;
-    for (int a = first_[static_cast<std::size_t>(i)]; a >= 0; a = A[a].next) {
-      const Cap r = sink ? A[a].r : A[a ^ 1].r;
+    for (int a = G.first(i); a >= 0; a = G.next(a)) {
+      const Cap r = sink ? G.r(a) : G.r(G.sister(a));
       if (!(r > eps_)) continue;
-      int j = A[a].head;
+      int j = G.head(a);
       if (N[j].sink != sink || N[j].parent == kFree) continue;
       int d = 0;
       for (;;) {
@@ -6823,14 +6744,14 @@ class MaxFlow {
           d = kInfiniteDistance;
           break;
         }
-        j = A[p].head;
+        j = G.head(p);
       }
       if (d == kInfiniteDistance) continue;
       if (d < best_d) {
         best = a;
         best_d = d;
       }
-      for (j = A[a].head; N[j].ts != time_; j = A[N[j].parent].head) {
+      for (j = G.head(a); N[j].ts != time_; j = G.head(N[j].parent)) {
         N[j].ts = time_;
         N[j].dist = d--;
       }
@@ -6843,20 +6764,16 @@ class MaxFlow {
       return;
     }
     vi.parent = kFree;
-    for (int a = first_[static_cast<std::size_t>(i)]; a >= 0; a = A[a].next) {
-      const int j = A[a].head;
+    for (int a = G.first(i); a >= 0; a = G.next(a)) {
+      const int j = G.head(a);
       Node& vj = N[j];
       if (vj.sink != sink || vj.parent == kFree) continue;
-      const Cap r = sink ? A[a].r : A[a ^ 1].r;
+      const Cap r = sink ? G.r(a) : G.r(G.sister(a));
       if (r > eps_) set_active(j);
-      if (vj.parent >= 0 && A[vj.parent].head == i) set_orphan(j);
+      if (vj.parent >= 0 && G.head(vj.parent) == i) set_orphan(j);
     }
   }
 
-  std::vector<Node> nodes_;
-  std::vector<Cap> tr_;     // residual terminal capacity: > 0 to the source, < 0 to the sink
-  std::vector<int> first_;  // first arc of each node's list, -1: none
-  std::vector<Arc> arcs_;   // 2k: i->j, 2k+1: j->i of the k-th edge
   std::vector<int> marked_;
   std::vector<int> orphans_;
   int queue_first_ = -1, queue_last_ = -1;
@@ -6870,6 +6787,316 @@ class MaxFlow {
   double scaling_factor_ = 0;
   int scaling_phases_ = 1;
   bool solved_ = false;  // the trees belong to the current structure
+};
+
+// Arcs of a general graph, kept in pairs as they are added (the sister of
+// arc a is a ^ 1, in the same cache line), each in a singly linked list of
+// its tail: 16 bytes an arc for double, as the authors' Graph.
+template <class Cap>
+struct ListArcs {
+  struct Arc {
+    int head;  // the node it points to (its tail is the head of its sister a ^ 1)
+    int next;  // next arc of the tail's list, -1 at the end
+    Cap r;     // residual capacity
+  };
+  struct View {
+    Arc* A;
+    const int* F;
+    int first(int i) const { return F[i]; }
+    int next(int a) const { return A[a].next; }
+    int head(int a) const { return A[a].head; }
+    static int sister(int a) { return a ^ 1; }
+    Cap& r(int a) const { return A[a].r; }
+  };
+  View view() { return View{arcs.data(), first.data()}; }
+  Cap max_residual() const {
+    Cap U = 0;
+    for (const Arc& a : arcs) U = std::max(U, a.r);
+    return U;
+  }
+  std::vector<int> first;  // first arc of each node's list, -1: none
+  std::vector<Arc> arcs;   // 2k: i->j, 2k+1: j->i of the k-th edge
+};
+
+// Arcs of an image grid with one neighbourhood for every pixel: node i has
+// one slot per neighbour offset k (in both directions), slot a = i·2^shift + k
+// holding the residual of i -> i + delta[k]; heads and sisters follow from
+// the offsets, so only the residuals are stored (8 bytes an arc for double,
+// the arcs of a node contiguous). The grid is padded by the neighbourhood's
+// radius so that every head is a node; the padding has no capacity and never
+// joins a tree.
+template <class Cap>
+struct GridArcs {
+  struct View {
+    Cap* R;
+    const int* delta;   // by slot: head - tail
+    const int* opposite;  // by slot: the sister's slot in the head's row
+    int shift, K;
+    int first(int i) const { return i << shift; }
+    int next(int a) const { return (a & ((1 << shift) - 1)) + 1 < K ? a + 1 : -1; }
+    int head(int a) const { return (a >> shift) + delta[a & ((1 << shift) - 1)]; }
+    int sister(int a) const { return (head(a) << shift) | opposite[a & ((1 << shift) - 1)]; }
+    Cap& r(int a) const { return R[a]; }
+  };
+  View view() { return View{r.data(), delta.data(), opposite.data(), shift, K}; }
+  Cap max_residual() const {
+    Cap U = 0;
+    for (const Cap c : r) U = std::max(U, c);
+    return U;
+  }
+  std::vector<Cap> r;  // nodes << shift slots
+  std::vector<int> delta, opposite;
+  int shift = 0, K = 0;
+};
+
+}  // namespace detail
+
+/// Max-flow / min-cut with capacities of type Cap (a signed integer or a
+/// floating-point type), on any sparse graph.
+///
+/// Terminal capacities are energies: add_tedge(i, a, b) makes "i on the sink
+/// side" cost a and "i on the source side" cost b; only a - b is stored, the
+/// rest is a constant of every cut (so negative values are allowed). Edge
+/// capacities must be non-negative. For floating point an arc counts as
+/// saturated when its residual is at most epsilon() (by default 64 machine
+/// epsilons times the largest capacity seen), so the returned cut exceeds the
+/// flow by at most a few epsilons per cut arc.
+///
+/// Memory: the arcs are kept in pairs as they are added (sister of arc a is
+/// a ^ 1), each in a list of its tail: 32 bytes per edge and 32 per node for
+/// double, as the authors' Graph. clear() keeps the memory for the next graph
+/// (on a fresh object most of the build time is the system handing out new
+/// memory). On an image grid with one neighbourhood for every pixel,
+/// GridMaxFlow is faster and smaller.
+///
+/// Example:
+///
+///     MaxFlow<double> g(2, 1);
+///     g.add_nodes(2);
+///     g.add_tedge(0, 3, 1);      // s->0: 3, 0->t: 1
+///     g.add_tedge(1, 0, 4);      // 1->t: 4
+///     g.add_edge(0, 1, 2, 0);    // 0->1: 2
+///     double f = g.maxflow();    // 3
+///     bool sink = g.what_segment(1) == MaxFlow<double>::SINK;  // true
+template <class Cap>
+class MaxFlow : public detail::BkMaxFlow<Cap, detail::ListArcs<Cap>> {
+  using Base = detail::BkMaxFlow<Cap, detail::ListArcs<Cap>>;
+  using Arc = typename detail::ListArcs<Cap>::Arc;
+
+ public:
+  using Segment = typename Base::Segment;
+  using Base::SINK;
+  using Base::SOURCE;
+
+  MaxFlow() = default;
+  /// @param nodes, edges  expected numbers (see reserve)
+  MaxFlow(int nodes, int edges) { reserve(nodes, edges); }
+
+  /// Reserves memory for `nodes` nodes and `edges` edges (each edge is two arcs).
+  void reserve(int nodes, int edges) {
+    this->nodes_.reserve(static_cast<std::size_t>(std::max(nodes, 0)));
+    this->tr_.reserve(static_cast<std::size_t>(std::max(nodes, 0)));
+    this->arcs_.first.reserve(static_cast<std::size_t>(std::max(nodes, 0)));
+    this->arcs_.arcs.reserve(2 * static_cast<std::size_t>(std::max(edges, 0)));
+  }
+
+  /// Adds n nodes with no terminal capacity.
+  /// @return the index of the first new node (nodes are numbered 0, 1, ... in order)
+  int add_nodes(int n) {
+    if (n < 0) throw std::invalid_argument("MaxFlow::add_nodes: negative count");
+    this->structure_changes();
+    const int first = node_count();
+    this->resize_nodes(this->nodes_.size() + static_cast<std::size_t>(n));
+    this->arcs_.first.resize(this->nodes_.size(), -1);
+    return first;
+  }
+  int add_node() { return add_nodes(1); }
+
+  /// Adds terminal capacities of node i: cap_source on source->i (paid when i
+  /// ends on the sink side) and cap_sink on i->sink (paid on the source side).
+  /// Additive, may be called many times per node, values may be negative (see
+  /// the class comment). After maxflow() the node is marked for maxflow(true).
+  void add_tedge(int i, Cap cap_source, Cap cap_sink) {
+    check_node(i, "add_tedge");
+    this->add_terminal(i, cap_source, cap_sink);
+  }
+
+  /// Adds the edge i->j with capacity cap and j->i with rev_cap (both >= 0).
+  /// Edges may be parallel; i == j is ignored (never cut). Added after a
+  /// maxflow(), the flow so far is kept and the search trees are rebuilt.
+  void add_edge(int i, int j, Cap cap, Cap rev_cap) {
+    check_node(i, "add_edge");
+    check_node(j, "add_edge");
+    if (!(cap >= 0) || !(rev_cap >= 0)) throw std::invalid_argument("MaxFlow::add_edge: negative or NaN capacity");
+    if (i == j) return;
+    this->structure_changes();
+    std::vector<Arc>& arcs = this->arcs_.arcs;
+    const int a = static_cast<int>(arcs.size());
+    int& fi = this->arcs_.first[static_cast<std::size_t>(i)];
+    int& fj = this->arcs_.first[static_cast<std::size_t>(j)];
+    arcs.push_back(Arc{j, fi, cap});
+    fi = a;
+    arcs.push_back(Arc{i, fj, rev_cap});
+    fj = a + 1;
+    this->note_scale(cap > rev_cap ? cap : rev_cap);
+  }
+
+  /// The side of node i in the minimum cut of the last maxflow(): SOURCE for
+  /// the nodes of the source tree, SINK for those of the sink tree, and
+  /// default_segment for nodes in neither (both choices give a minimum cut).
+  Segment what_segment(int i, Segment default_segment = SOURCE) const {
+    check_node(i, "what_segment");
+    return this->segment_of(i, default_segment);
+  }
+
+  /// Marks node i as changed for the next maxflow(true) (add_tedge does so itself).
+  void mark_node(int i) {
+    check_node(i, "mark_node");
+    this->mark(i);
+  }
+
+  /// Removes all nodes and edges; the memory is kept for the next graph.
+  void clear() {
+    this->clear_core();
+    this->arcs_.first.clear();
+    this->arcs_.arcs.clear();
+  }
+  /// The same as clear() (the name in Boykov & Kolmogorov's Graph).
+  void reset() { clear(); }
+
+  int node_count() const { return this->nodes(); }
+  int edge_count() const { return static_cast<int>(this->arcs_.arcs.size() / 2); }
+  /// Residual terminal capacity of node i: > 0 towards the source, < 0 towards the sink.
+  Cap terminal_residual(int i) const {
+    check_node(i, "terminal_residual");
+    return this->tr_[static_cast<std::size_t>(i)];
+  }
+
+ private:
+  void check_node(int i, const char* what) const {
+    if (i < 0 || i >= node_count()) throw std::out_of_range(std::string("MaxFlow::") + what + ": node index");
+  }
+};
+
+/// Max-flow / min-cut on a width × height image grid where every pixel has
+/// the same neighbourhood (4- or 8-connected, all pixels within r px, ...):
+/// the algorithm of MaxFlow, with the graph's structure implied by the
+/// offsets instead of stored. Each pixel keeps one residual per neighbour
+/// (both directions), in a row of its own, so a tree grows from a pixel by
+/// reading one run of memory: 8 bytes per arc for double and no lists to
+/// build (MaxFlow: 16 bytes per arc in lists spread over the graph).
+///
+/// Pixels are numbered p = y · width + x. `offsets` lists each neighbour
+/// pair once: (dx, dy) and (-dx, -dy) must not both appear; edge k of pixel p
+/// joins p and the pixel at offset k, with a capacity each way. Terminal
+/// capacities, reuse of the trees (maxflow(true)), epsilon and capacity
+/// scaling are as in MaxFlow.
+///
+/// Example (4-connected):
+///
+///     GridMaxFlow<double> g(400, 300, {{1, 0}, {0, 1}});
+///     g.add_tedge(p, cost_if_sink, cost_if_source);
+///     if (x + 1 < 400) g.add_edge(p, 0, w, w);   // p and p + 1
+///     g.maxflow();
+template <class Cap>
+class GridMaxFlow : public detail::BkMaxFlow<Cap, detail::GridArcs<Cap>> {
+  using Base = detail::BkMaxFlow<Cap, detail::GridArcs<Cap>>;
+
+ public:
+  using Segment = typename Base::Segment;
+  using Base::SINK;
+  using Base::SOURCE;
+
+  /// @param width, height  the grid (each >= 1)
+  /// @param offsets  #K neighbour offsets (dx, dy), each pair of pixels once, none (0, 0)
+  GridMaxFlow(int width, int height, const std::vector<std::pair<int, int>>& offsets)
+      : width_(width), height_(height), offsets_(offsets) {
+    if (width < 1 || height < 1) throw std::invalid_argument("GridMaxFlow: empty grid");
+    if (offsets.empty()) throw std::invalid_argument("GridMaxFlow: no neighbour offsets");
+    for (std::size_t k = 0; k < offsets.size(); ++k) {
+      const auto [dx, dy] = offsets[k];
+      if (dx == 0 && dy == 0) throw std::invalid_argument("GridMaxFlow: offset (0, 0)");
+      for (std::size_t l = 0; l < offsets.size(); ++l)
+        if (l != k && ((offsets[l].first == dx && offsets[l].second == dy) ||
+                       (offsets[l].first == -dx && offsets[l].second == -dy)))
+          throw std::invalid_argument("GridMaxFlow: an offset is listed twice (or with its negative)");
+      pad_ = std::max({pad_, std::abs(dx), std::abs(dy)});
+    }
+    stride_ = width + 2 * pad_;
+    const int K = 2 * static_cast<int>(offsets.size());  // slot k: +offset k/2 (even), -offset (odd)
+    int shift = 0;
+    while ((1 << shift) < K) ++shift;
+    detail::GridArcs<Cap>& G = this->arcs_;
+    G.shift = shift;
+    G.K = K;
+    G.delta.assign(std::size_t{1} << shift, 0);
+    G.opposite.assign(std::size_t{1} << shift, 0);
+    for (int k = 0; k < K; ++k) {
+      const auto [dx, dy] = offsets[static_cast<std::size_t>(k / 2)];
+      const int d = dy * stride_ + dx;
+      G.delta[static_cast<std::size_t>(k)] = k % 2 ? -d : d;
+      G.opposite[static_cast<std::size_t>(k)] = k ^ 1;
+    }
+    const std::size_t nodes = static_cast<std::size_t>(stride_) * static_cast<std::size_t>(height + 2 * pad_);
+    if ((nodes << shift) > static_cast<std::size_t>(std::numeric_limits<int>::max()))
+      throw std::length_error("GridMaxFlow: the grid has too many arcs for int indices");
+    this->resize_nodes(nodes);
+    G.r.assign(nodes << shift, Cap(0));
+  }
+
+  int width() const { return width_; }
+  int height() const { return height_; }
+  int pixel_count() const { return width_ * height_; }
+  /// The neighbour offsets, as given.
+  const std::vector<std::pair<int, int>>& offsets() const { return offsets_; }
+
+  /// Terminal capacities of pixel p, as MaxFlow::add_tedge.
+  void add_tedge(int p, Cap cap_source, Cap cap_sink) { this->add_terminal(node(p, "add_tedge"), cap_source, cap_sink); }
+
+  /// Adds capacity between pixel p and its neighbour at offset k: cap from p
+  /// to it, rev_cap back (both >= 0; additive). The neighbour must be on the
+  /// grid. Added after a maxflow(), the flow is kept and the trees rebuilt.
+  void add_edge(int p, int k, Cap cap, Cap rev_cap) {
+    const int i = node(p, "add_edge");
+    if (k < 0 || k >= static_cast<int>(offsets_.size())) throw std::out_of_range("GridMaxFlow::add_edge: offset index");
+    const int x = p % width_ + offsets_[static_cast<std::size_t>(k)].first;
+    const int y = p / width_ + offsets_[static_cast<std::size_t>(k)].second;
+    if (x < 0 || y < 0 || x >= width_ || y >= height_) throw std::out_of_range("GridMaxFlow::add_edge: the neighbour is off the grid");
+    if (!(cap >= 0) || !(rev_cap >= 0)) throw std::invalid_argument("GridMaxFlow::add_edge: negative or NaN capacity");
+    this->structure_changes();
+    detail::GridArcs<Cap>& G = this->arcs_;
+    const int a = (i << G.shift) | (2 * k);
+    G.r[static_cast<std::size_t>(a)] += cap;
+    G.r[static_cast<std::size_t>(G.view().sister(a))] += rev_cap;
+    this->note_scale(cap > rev_cap ? cap : rev_cap);
+  }
+
+  /// The side of pixel p in the minimum cut, as MaxFlow::what_segment.
+  Segment what_segment(int p, Segment default_segment = SOURCE) const {
+    return this->segment_of(node(p, "what_segment"), default_segment);
+  }
+  /// Marks pixel p as changed for the next maxflow(true) (add_tedge does so itself).
+  void mark_node(int p) { this->mark(node(p, "mark_node")); }
+  /// Residual terminal capacity of pixel p: > 0 towards the source, < 0 towards the sink.
+  Cap terminal_residual(int p) const { return this->tr_[static_cast<std::size_t>(node(p, "terminal_residual"))]; }
+
+  /// Sets every capacity to zero, for a new problem on the same grid (no memory is freed or taken).
+  void clear() {
+    const std::size_t nodes = this->nodes_.size();
+    this->clear_core();
+    this->resize_nodes(nodes);
+    std::fill(this->arcs_.r.begin(), this->arcs_.r.end(), Cap(0));
+  }
+
+ private:
+  int node(int p, const char* what) const {
+    if (p < 0 || p >= pixel_count()) throw std::out_of_range(std::string("GridMaxFlow::") + what + ": pixel index");
+    return (p / width_ + pad_) * stride_ + p % width_ + pad_;
+  }
+
+  int width_, height_;
+  std::vector<std::pair<int, int>> offsets_;
+  int pad_ = 0, stride_ = 0;
 };
 
 /// Adds a pairwise term of a binary energy over nodes i and j, x = 0 on the
@@ -9965,7 +10192,6 @@ inline std::vector<long> complete_texture(Puppet& puppet, const CaptureResult& f
 /// [0, 1] plus 8-bit alpha (opaque where alpha >= 128, SPEC §1), 8-bit masks,
 /// and lossless float PFM. Writes are atomic (temporary sibling + rename,
 /// SPEC §7). Every failure throws lpuppet::Error(path, problem).
-#include <cstdlib>
 #include <cstring>
 #include <opencv2/imgcodecs.hpp>
 

@@ -104,10 +104,11 @@ FlowProblem<Cap> random_problem(std::mt19937& rng, int n, double density) {
   return p;
 }
 
-template <class Cap>
-std::vector<std::uint8_t> segmentation(const MaxFlow<Cap>& g, int n) {
+// The sink side of each node (MaxFlow) or pixel (GridMaxFlow).
+template <class Graph>
+std::vector<std::uint8_t> segmentation(const Graph& g, int n, typename Graph::Segment free = Graph::SOURCE) {
   std::vector<std::uint8_t> side(static_cast<std::size_t>(n));
-  for (int i = 0; i < n; ++i) side[static_cast<std::size_t>(i)] = g.what_segment(i) == MaxFlow<Cap>::SINK;
+  for (int i = 0; i < n; ++i) side[static_cast<std::size_t>(i)] = g.what_segment(i, free) == Graph::SINK;
   return side;
 }
 
@@ -434,4 +435,198 @@ TEST_CASE("clear keeps working for a new graph; add_pairwise builds submodular t
     REQUIRE(flow == best);
   }
   CHECK_THROWS_AS(add_pairwise(g, 0, 1, 5, 0, 0, 5), std::invalid_argument);
+}
+
+// ------------------------------------------------------------ GridMaxFlow
+
+namespace {
+
+using Offsets = std::vector<std::pair<int, int>>;
+
+// Each neighbourhood of the grid tests, each pixel pair once.
+std::vector<Offsets> neighbourhoods() {
+  Offsets within3;
+  for (int dy = 0; dy <= 3; ++dy)
+    for (int dx = -3; dx <= 3; ++dx)
+      if ((dy > 0 || dx > 0) && dx * dx + dy * dy <= 9) within3.emplace_back(dx, dy);
+  return {Offsets{{1, 0}, {0, 1}},                    // 4-connected (2 offsets, 4 slots: a power of two)
+          Offsets{{1, 0}, {0, 1}, {1, 1}, {-1, 1}},   // 8-connected
+          within3,                                    // 14 offsets, 28 slots of 32
+          Offsets{{2, 1}, {-1, 3}, {0, -2}}};         // odd ones, one pointing up
+}
+
+// A random problem on a W x H grid with the given neighbourhood, as a plain
+// list (pixel p = y W + x), with the offset index of every edge.
+template <class Cap>
+struct GridProblem {
+  FlowProblem<Cap> p;
+  std::vector<int> offset;  // of each edge of p.edges
+};
+
+template <class Cap>
+GridProblem<Cap> random_grid_problem(std::mt19937& rng, int W, int H, const Offsets& offsets) {
+  std::uniform_real_distribution<double> u(0, 1);
+  GridProblem<Cap> g;
+  g.p.n = W * H;
+  g.p.source.assign(static_cast<std::size_t>(g.p.n), Cap(0));
+  g.p.sink.assign(static_cast<std::size_t>(g.p.n), Cap(0));
+  for (int i = 0; i < g.p.n; ++i) {
+    g.p.add_tedge(i, random_cap<Cap>(rng, 20), random_cap<Cap>(rng, 20));
+    if (u(rng) < 0.2) g.p.add_tedge(i, -random_cap<Cap>(rng, 5), random_cap<Cap>(rng, 5));
+  }
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x)
+      for (int k = 0; k < static_cast<int>(offsets.size()); ++k) {
+        const int X = x + offsets[static_cast<std::size_t>(k)].first, Y = y + offsets[static_cast<std::size_t>(k)].second;
+        if (X < 0 || Y < 0 || X >= W || Y >= H || u(rng) < 0.1) continue;
+        const int copies = u(rng) < 0.1 ? 2 : 1;  // add_edge is additive
+        for (int c = 0; c < copies; ++c) {
+          g.p.edges.push_back({y * W + x, Y * W + X, u(rng) < 0.1 ? Cap(0) : random_cap<Cap>(rng, 15),
+                               u(rng) < 0.3 ? Cap(0) : random_cap<Cap>(rng, 15)});
+          g.offset.push_back(k);
+        }
+      }
+  return g;
+}
+
+template <class Cap>
+void build_grid(const GridProblem<Cap>& g, GridMaxFlow<Cap>& G) {
+  for (const auto& t : g.p.tedges) G.add_tedge(t.i, t.s, t.t);
+  for (std::size_t e = 0; e < g.p.edges.size(); ++e)
+    G.add_edge(g.p.edges[e].i, g.offset[e], g.p.edges[e].cap, g.p.edges[e].rev);
+}
+
+template <class Cap>
+void check_grid_against_list(std::uint32_t seed, int trials) {
+  std::mt19937 rng(seed);
+  const std::vector<Offsets> hoods = neighbourhoods();
+  const int sizes[][2] = {{1, 1}, {1, 9}, {9, 1}, {7, 5}, {23, 17}, {40, 31}};
+  for (int t = 0; t < trials; ++t) {
+    const Offsets& offsets = hoods[static_cast<std::size_t>(t) % hoods.size()];
+    const int W = sizes[t / 4 % 6][0], H = sizes[t / 4 % 6][1];
+    CAPTURE(t);
+    CAPTURE(W);
+    CAPTURE(H);
+    const GridProblem<Cap> g = random_grid_problem<Cap>(rng, W, H, offsets);
+    MaxFlow<Cap> list;
+    g.p.build(list);
+    GridMaxFlow<Cap> grid(W, H, offsets);
+    if (t % 5 == 4) grid.set_capacity_scaling(4, 1);
+    build_grid(g, grid);
+    const Cap f_list = list.maxflow(), f_grid = grid.maxflow();
+    const Cap cut = g.p.cut(segmentation(grid, g.p.n));
+    const Cap cut_sink = g.p.cut(segmentation(grid, g.p.n, GridMaxFlow<Cap>::SINK));  // free pixels on the other side
+    if constexpr (std::is_integral_v<Cap>) {
+      REQUIRE(f_grid == f_list);
+      REQUIRE(cut == f_grid);
+      REQUIRE(cut_sink == f_grid);
+    } else {
+      const double tol = (std::is_same_v<Cap, float> ? 1e-4 : 1e-9) * (1 + std::abs(static_cast<double>(f_list)));
+      REQUIRE(std::abs(static_cast<double>(f_grid - f_list)) <= tol);
+      REQUIRE(std::abs(static_cast<double>(cut - f_grid)) <= tol);
+      REQUIRE(std::abs(static_cast<double>(cut_sink - f_grid)) <= tol);
+    }
+    if (W * H <= 12) {
+      const Cap best = g.p.brute_force_min_cut();
+      REQUIRE(std::abs(static_cast<double>(f_grid - best)) <= 1e-4 * (1 + std::abs(static_cast<double>(best))));
+    }
+  }
+}
+
+}  // namespace
+
+TEST_CASE("GridMaxFlow equals MaxFlow on random grids (4-, 8-connected, within 3 px, odd offsets; int, double, float)") {
+  check_grid_against_list<int>(1, 48);
+  check_grid_against_list<double>(2, 48);
+  check_grid_against_list<float>(3, 24);
+  check_grid_against_list<long long>(4, 12);
+}
+
+TEST_CASE("GridMaxFlow agrees with OpenCV's GCGraph on a 60x50 grid, all pairs within 3 px") {
+  std::mt19937 rng(9);
+  const GridProblem<double> g = random_grid_problem<double>(rng, 60, 50, neighbourhoods()[2]);
+  GridMaxFlow<double> grid(60, 50, neighbourhoods()[2]);
+  build_grid(g, grid);
+  const double flow = grid.maxflow();
+  CHECK(flow == doctest::Approx(gcgraph_flow(g.p)).epsilon(1e-9));
+  CHECK(g.p.cut(segmentation(grid, g.p.n)) == doctest::Approx(flow).epsilon(1e-9));
+}
+
+TEST_CASE("GridMaxFlow: tree reuse, edges added after a maxflow, clear") {
+  std::mt19937 rng(12);
+  std::uniform_real_distribution<double> u(0, 1);
+  const Offsets offsets = neighbourhoods()[1];
+  SUBCASE("tree reuse after terminal changes equals a fresh solve") {
+    GridProblem<double> g = random_grid_problem<double>(rng, 30, 20, offsets);
+    GridMaxFlow<double> grid(30, 20, offsets);
+    build_grid(g, grid);
+    grid.maxflow();
+    for (int round = 0; round < 5; ++round) {
+      for (int i = 0; i < g.p.n; ++i) {
+        if (u(rng) > 0.08) continue;
+        const double s = 3 * u(rng), c = 3 * u(rng) - 1;
+        g.p.add_tedge(i, s, c);
+        grid.add_tedge(i, s, c);
+      }
+      const double flow = grid.maxflow(true);
+      MaxFlow<double> fresh;
+      g.p.build(fresh);
+      CHECK(flow == doctest::Approx(fresh.maxflow()).epsilon(1e-9));
+      CHECK(g.p.cut(segmentation(grid, g.p.n)) == doctest::Approx(flow).epsilon(1e-9));
+    }
+  }
+  SUBCASE("an edge added after a maxflow keeps the flow and adds capacity") {
+    GridProblem<int> g = random_grid_problem<int>(rng, 12, 9, offsets);
+    GridMaxFlow<int> grid(12, 9, offsets);
+    build_grid(g, grid);
+    const int before = grid.maxflow();
+    for (int e = 0; e < 20; ++e) {
+      const int x = static_cast<int>(u(rng) * 11), y = static_cast<int>(u(rng) * 8);  // (x + 1, y + 1) on the grid
+      const int k = static_cast<int>(u(rng) * 3);                                      // offsets (1,0), (0,1), (1,1)
+      const int p = y * 12 + x, q = p + (k == 0 ? 1 : k == 1 ? 12 : 13);
+      g.p.edges.push_back({p, q, 7, 3});
+      g.offset.push_back(k);
+      grid.add_edge(p, k, 7, 3);
+    }
+    const int after = grid.maxflow();
+    MaxFlow<int> fresh;
+    g.p.build(fresh);
+    CHECK(after == fresh.maxflow());
+    CHECK(after >= before);
+    CHECK(g.p.cut(segmentation(grid, g.p.n)) == after);
+  }
+  SUBCASE("clear: one object for many problems gives the results of fresh objects") {
+    GridMaxFlow<double> reused(17, 13, offsets);
+    for (int t = 0; t < 10; ++t) {
+      const GridProblem<double> g = random_grid_problem<double>(rng, 17, 13, offsets);
+      reused.clear();
+      build_grid(g, reused);
+      GridMaxFlow<double> fresh(17, 13, offsets);
+      build_grid(g, fresh);
+      CHECK(reused.maxflow() == fresh.maxflow());
+      CHECK(segmentation(reused, g.p.n) == segmentation(fresh, g.p.n));
+    }
+  }
+}
+
+TEST_CASE("GridMaxFlow rejects bad grids, offsets, pixels and capacities") {
+  CHECK_THROWS_AS(GridMaxFlow<int>(0, 5, {{1, 0}}), std::invalid_argument);
+  CHECK_THROWS_AS(GridMaxFlow<int>(5, 5, {}), std::invalid_argument);
+  CHECK_THROWS_AS(GridMaxFlow<int>(5, 5, {{0, 0}}), std::invalid_argument);
+  CHECK_THROWS_AS(GridMaxFlow<int>(5, 5, {{1, 0}, {-1, 0}}), std::invalid_argument);  // the same pairs twice
+  CHECK_THROWS_AS(GridMaxFlow<int>(5, 5, {{1, 0}, {1, 0}}), std::invalid_argument);
+  GridMaxFlow<int> g(5, 4, {{1, 0}, {0, 1}});
+  CHECK_THROWS_AS(g.add_edge(4, 0, 1, 1), std::out_of_range);   // (5, 0) is off the grid
+  CHECK_THROWS_AS(g.add_edge(15, 1, 1, 1), std::out_of_range);  // (0, 4) is off the grid
+  CHECK_THROWS_AS(g.add_edge(0, 2, 1, 1), std::out_of_range);   // no offset 2
+  CHECK_THROWS_AS(g.add_edge(0, 0, -1, 1), std::invalid_argument);
+  CHECK_THROWS_AS(g.add_tedge(20, 1, 1), std::out_of_range);
+  CHECK_THROWS_AS(g.what_segment(-1), std::out_of_range);
+  CHECK(g.maxflow() == 0);  // no capacity at all
+  g.add_tedge(0, 5, 0);
+  g.add_tedge(1, 0, 4);
+  g.add_edge(0, 0, 3, 0);
+  CHECK(g.maxflow() == 3);
+  CHECK(g.what_segment(0) == GridMaxFlow<int>::SOURCE);
+  CHECK(g.what_segment(1) == GridMaxFlow<int>::SINK);
 }
