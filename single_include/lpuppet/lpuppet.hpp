@@ -9654,15 +9654,19 @@ struct CaptureOptions {
   double correspondence_loss_px = 5;
   /// [choice] Below this confidence the fit is tried again (capture_pose); 0: never.
   double retry_below_confidence = 0.75;
-  /// [choice] A fit from a start other than the reference pose whose
-  /// confidence is at least retry_below_confidence but below this is tried
-  /// again, from the start with plain squares and from the reference pose
-  /// (capture_pose; 0: never): the previous frame's fit can hold a limb on
-  /// the wrong side of another, where the robust loss does not let the
-  /// matches pull it back.
+  /// [choice] A fit whose confidence is at least retry_below_confidence but
+  /// below this is tried again (capture_pose; 0: never): from its start with
+  /// plain squares, from the reference pose when it started elsewhere, and
+  /// from its start by colour alone (retry_without_correspondences). The
+  /// previous frame's fit can hold a limb on the wrong side of another, where
+  /// the robust loss does not let the matches pull it back; and the matches
+  /// of a character stretched far from its drawing can hold it compact (a
+  /// ghost whose skirt's teeth matched the wrong teeth: 8.3 px at confidence
+  /// 0.82 from the reference, 2.1 px at 0.92 by colour alone).
   double restart_below_confidence = 0.86;
   /// [choice] Retries also fit by colour alone, without the sparse matches
-  /// (from `start` first, and from the reference last; capture_pose): where
+  /// (retries: from `start` first and from the reference last; restarts:
+  /// from `start` last; capture_pose): where
   /// the layers have little texture the matches point anywhere
   /// (bench_accuracy, low-texture: 9.45 → 2.51 px mean), and on a character
   /// stretched far from its drawing the matches of a flat region land where
@@ -9917,10 +9921,11 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 /// squares on the correspondences; then, if it did not start there, from the
 /// reference pose as the first fit, with plain squares and by colour alone; a retry
 /// more confident than the first fit is run on to max_iterations, and the most
-/// confident fit is returned. A fit from a start other than the reference
-/// that is confident but less than options.restart_below_confidence is tried
-/// again the same way, from `start` with plain squares, then from the
-/// reference pose, until one reaches restart_below_confidence.
+/// confident fit is returned. A fit that is confident but less than
+/// options.restart_below_confidence is tried again the same way, from `start`
+/// with plain squares, then from the reference pose (if it started
+/// elsewhere), then from `start` by colour alone, until one reaches
+/// restart_below_confidence.
 /// @param puppet    a built puppet
 /// @param start     the starting pose Θ_0 (the reference, or the fit of the frame this one follows)
 /// @param frame     the target: RGB and the character mask (any size)
@@ -9934,7 +9939,7 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
   for (std::size_t l = 0; l < start.layers.size(); ++l)
     at_reference = at_reference && start.layers[l].isZero() && start.scale == 1.0;
   const bool doubtful = best.confidence < options.retry_below_confidence;
-  const bool restart = !doubtful && !at_reference && best.confidence < options.restart_below_confidence;
+  const bool restart = !doubtful && best.confidence < options.restart_below_confidence;
   if (best.cancelled || !(doubtful || restart)) return best;
   std::vector<std::pair<Pose, CaptureOptions>> tries;
   CaptureOptions plain = options;
@@ -9944,7 +9949,8 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
   const bool colour_retry = options.retry_without_correspondences && options.use_correspondences;
   if (restart) {
     if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);
-    tries.emplace_back(reference, options);
+    if (!at_reference) tries.emplace_back(reference, options);
+    if (colour_retry) tries.emplace_back(start, colour_alone);
   } else {
     if (colour_retry) tries.emplace_back(start, colour_alone);
     if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);

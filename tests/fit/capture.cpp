@@ -340,7 +340,7 @@ TEST_CASE("judged_pixels: bare pixels where a layer shows a part the drawing hid
   }
 }
 
-TEST_CASE("capture_pose: a fit from another pose below restart_below_confidence is tried again, from there and from the reference") {
+TEST_CASE("capture_pose: a fit below restart_below_confidence is tried again, from its start and from the reference") {
   const GeneratedCharacter& gc = test::character(CharacterKind::articulated, kSeed);
   const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
   const std::vector<Pose> poses = random_sequence(gc.truth, 1007, 2);
@@ -353,13 +353,21 @@ TEST_CASE("capture_pose: a fit from another pose below restart_below_confidence 
   o.restart_below_confidence = 1.01;  // every fit is below it
   const CaptureResult restarted = capture_pose(puppet, poses[0], test::target_of(f), o);
   const CaptureResult from_reference = capture_pose(puppet, Pose::reference(puppet), test::target_of(f), o);
+  o.restart_below_confidence = 0;
+  const CaptureResult plain_from_reference = capture_pose(puppet, Pose::reference(puppet), test::target_of(f), o);
   MESSAGE("confidence from the previous pose " << plain.confidence << ", with the restart " << restarted.confidence
-                                               << " (" << restarted.attempts << " attempts)");
+                                               << " (" << restarted.attempts << " attempts); from the reference "
+                                               << plain_from_reference.confidence << ", with the restart "
+                                               << from_reference.confidence << " (" << from_reference.attempts
+                                               << " attempts)");
   CHECK(plain.attempts == 1);
-  CHECK(restarted.attempts >= 3);  // no fit reaches 1.01: both tries run
-  CHECK(restarted.attempts <= 4);  // plain squares from the start, the reference, and the run on of a winner
+  CHECK(restarted.attempts >= 4);  // no fit reaches 1.01: all three tries run
+  CHECK(restarted.attempts <= 5);  // plain squares and colour alone from the start, the reference, the run on of a winner
   CHECK(restarted.confidence >= plain.confidence);
-  CHECK(from_reference.attempts == 1);  // a fit from the reference pose is not restarted there
+  CHECK(plain_from_reference.attempts == 1);
+  CHECK(from_reference.attempts >= 3);  // from the reference: plain squares and colour alone, not the reference again
+  CHECK(from_reference.attempts <= 4);
+  CHECK(from_reference.confidence >= plain_from_reference.confidence);
 }
 
 TEST_CASE("max_vertex_motion and mean_vertex_motion: with a label image, only the vertices the frame shows count") {
