@@ -11,9 +11,9 @@
 // at most N iterations a frame), w-pair-X (lpuppet with the pairwise weight of
 // Eq. 13 set to X instead of SPEC §2.3's 7), match-posed-from-N (the sparse
 // step matches the puppet posed by the last fit from iteration N on, 0: the
-// reference drawing always), restart-X (a fit from the previous frame's
-// whose confidence is below X is tried again with plain squares and from the
-// reference pose; 0: never) (default: lpuppet,
+// reference drawing always), restart-X (a confident fit whose confidence is
+// below X is tried again: with plain squares, from the reference pose when it
+// started elsewhere, and by colour alone; 0: never) (default: lpuppet,
 // layered-rigid, floor; the single-layer models take ~25 s a frame). Frames: random poses of
 // the generator (limbs uniformly within ±90°, body ±15°, scale 0.9–1.1), each
 // fitted from the previous frame's fit, as `lpuppet fit` does. With the

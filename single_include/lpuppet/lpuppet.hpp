@@ -6325,7 +6325,7 @@ namespace detail {
 /// written for one layout.
 template <class Cap, class Arcs>
 class BkMaxFlow {
-  static_assert(std::is_arithmetic_v<Cap> && std::is_signed_v<Cap>, "MaxFlow: Cap must be a signed arithmetic type");
+  static_assert(std::is_arithmetic_v<Cap> && std::is_signed_v<Cap>, "MaxFlow, GridMaxFlow: Cap must be a signed arithmetic type");
 
  public:
   enum Segment { SOURCE = 0, SINK = 1 };
@@ -6441,7 +6441,7 @@ class BkMaxFlow {
     }
   }
 
-  // Before the arcs change on a solved graph: the residuals are the
+  // Before nodes or arcs are added to a solved graph: the residuals are the
   // capacities of the rest of the problem; the trees are regrown.
   void structure_changes() {
     solved_ = false;
@@ -6983,8 +6983,10 @@ class MaxFlow : public detail::BkMaxFlow<Cap, detail::ListArcs<Cap>> {
 /// the algorithm of MaxFlow, with the graph's structure implied by the
 /// offsets instead of stored. Each pixel keeps one residual per neighbour
 /// (both directions), in a row of its own, so a tree grows from a pixel by
-/// reading one run of memory: 8 bytes per arc for double and no lists to
-/// build (MaxFlow: 16 bytes per arc in lists spread over the graph).
+/// reading one run of memory, and no lists are built: 8 bytes per slot for
+/// double, 2 · #offsets slots a pixel rounded up to a power of two (28 of 32
+/// for all pixels within 3 px), the grid padded by the largest offset
+/// (MaxFlow: 16 bytes per arc in lists spread over the graph).
 ///
 /// Pixels are numbered p = y · width + x. `offsets` lists each neighbour
 /// pair once: (dx, dy) and (-dx, -dy) must not both appear; edge k of pixel p
@@ -7013,6 +7015,8 @@ class GridMaxFlow : public detail::BkMaxFlow<Cap, detail::GridArcs<Cap>> {
       : width_(width), height_(height), offsets_(offsets) {
     if (width < 1 || height < 1) throw std::invalid_argument("GridMaxFlow: empty grid");
     if (offsets.empty()) throw std::invalid_argument("GridMaxFlow: no neighbour offsets");
+    if (offsets.size() > (std::size_t{1} << 20)) throw std::length_error("GridMaxFlow: too many neighbour offsets");
+    long long pad = 0;
     for (std::size_t k = 0; k < offsets.size(); ++k) {
       const auto [dx, dy] = offsets[k];
       if (dx == 0 && dy == 0) throw std::invalid_argument("GridMaxFlow: offset (0, 0)");
@@ -7020,12 +7024,17 @@ class GridMaxFlow : public detail::BkMaxFlow<Cap, detail::GridArcs<Cap>> {
         if (l != k && ((offsets[l].first == dx && offsets[l].second == dy) ||
                        (offsets[l].first == -dx && offsets[l].second == -dy)))
           throw std::invalid_argument("GridMaxFlow: an offset is listed twice (or with its negative)");
-      pad_ = std::max({pad_, std::abs(dx), std::abs(dy)});
+      pad = std::max({pad, std::llabs(static_cast<long long>(dx)), std::llabs(static_cast<long long>(dy))});
     }
-    stride_ = width + 2 * pad_;
     const int K = 2 * static_cast<int>(offsets.size());  // slot k: +offset k/2 (even), -offset (odd)
     int shift = 0;
     while ((1 << shift) < K) ++shift;
+    // Every slot index (nodes << shift) must fit an int, and so every head.
+    const long long most = std::numeric_limits<int>::max(), stride = width + 2 * pad, rows = height + 2 * pad;
+    if (stride > most || rows > most || stride * rows > (most >> shift))
+      throw std::length_error("GridMaxFlow: the grid has too many arcs for int indices");
+    pad_ = static_cast<int>(pad);
+    stride_ = static_cast<int>(stride);
     detail::GridArcs<Cap>& G = this->arcs_;
     G.shift = shift;
     G.K = K;
@@ -7037,9 +7046,7 @@ class GridMaxFlow : public detail::BkMaxFlow<Cap, detail::GridArcs<Cap>> {
       G.delta[static_cast<std::size_t>(k)] = k % 2 ? -d : d;
       G.opposite[static_cast<std::size_t>(k)] = k ^ 1;
     }
-    const std::size_t nodes = static_cast<std::size_t>(stride_) * static_cast<std::size_t>(height + 2 * pad_);
-    if ((nodes << shift) > static_cast<std::size_t>(std::numeric_limits<int>::max()))
-      throw std::length_error("GridMaxFlow: the grid has too many arcs for int indices");
+    const std::size_t nodes = static_cast<std::size_t>(stride * rows);
     this->resize_nodes(nodes);
     G.r.assign(nodes << shift, Cap(0));
   }
@@ -7066,9 +7073,11 @@ class GridMaxFlow : public detail::BkMaxFlow<Cap, detail::GridArcs<Cap>> {
     this->structure_changes();
     detail::GridArcs<Cap>& G = this->arcs_;
     const int a = (i << G.shift) | (2 * k);
-    G.r[static_cast<std::size_t>(a)] += cap;
-    G.r[static_cast<std::size_t>(G.view().sister(a))] += rev_cap;
-    this->note_scale(cap > rev_cap ? cap : rev_cap);
+    Cap& forward = G.r[static_cast<std::size_t>(a)];
+    Cap& backward = G.r[static_cast<std::size_t>(G.view().sister(a))];
+    forward += cap;
+    backward += rev_cap;
+    this->note_scale(std::max(forward, backward));  // additive: the epsilon follows the sum
   }
 
   /// The side of pixel p in the minimum cut, as MaxFlow::what_segment.

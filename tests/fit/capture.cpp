@@ -346,8 +346,8 @@ TEST_CASE("capture_pose: a fit below restart_below_confidence is tried again, fr
   const std::vector<Pose> poses = random_sequence(gc.truth, 1007, 2);
   const TruthFrame f = render_truth(gc.truth, poses[1], &puppet);
   CaptureOptions o;
-  o.max_iterations = 4;
-  o.retry_below_confidence = 0;  // only the restart
+  o.max_iterations = o.retry_iterations;  // no run-on of a winning try: the attempts count the tries alone
+  o.retry_below_confidence = 0;           // only the restart
   o.restart_below_confidence = 0;
   const CaptureResult plain = capture_pose(puppet, poses[0], test::target_of(f), o);
   o.restart_below_confidence = 1.01;  // every fit is below it
@@ -361,12 +361,10 @@ TEST_CASE("capture_pose: a fit below restart_below_confidence is tried again, fr
                                                << from_reference.confidence << " (" << from_reference.attempts
                                                << " attempts)");
   CHECK(plain.attempts == 1);
-  CHECK(restarted.attempts >= 4);  // no fit reaches 1.01: all three tries run
-  CHECK(restarted.attempts <= 5);  // plain squares and colour alone from the start, the reference, the run on of a winner
+  CHECK(restarted.attempts == 4);  // no fit reaches 1.01: plain squares and colour alone from the start, the reference
   CHECK(restarted.confidence >= plain.confidence);
   CHECK(plain_from_reference.attempts == 1);
-  CHECK(from_reference.attempts >= 3);  // from the reference: plain squares and colour alone, not the reference again
-  CHECK(from_reference.attempts <= 4);
+  CHECK(from_reference.attempts == 3);  // from the reference: plain squares and colour alone, not the reference again
   CHECK(from_reference.confidence >= plain_from_reference.confidence);
 }
 

@@ -539,7 +539,7 @@ TEST_CASE("GridMaxFlow equals MaxFlow on random grids (4-, 8-connected, within 3
   check_grid_against_list<int>(1, 48);
   check_grid_against_list<double>(2, 48);
   check_grid_against_list<float>(3, 24);
-  check_grid_against_list<long long>(4, 12);
+  check_grid_against_list<long long>(4, 24);
 }
 
 TEST_CASE("GridMaxFlow agrees with OpenCV's GCGraph on a 60x50 grid, all pairs within 3 px") {
@@ -603,9 +603,21 @@ TEST_CASE("GridMaxFlow: tree reuse, edges added after a maxflow, clear") {
       build_grid(g, reused);
       GridMaxFlow<double> fresh(17, 13, offsets);
       build_grid(g, fresh);
-      CHECK(reused.maxflow() == fresh.maxflow());
+      // After clear() there are no trees to reuse: maxflow(true) solves afresh.
+      CHECK(reused.maxflow(t % 2 == 1) == fresh.maxflow());
       CHECK(segmentation(reused, g.p.n) == segmentation(fresh, g.p.n));
     }
+  }
+  SUBCASE("terminal_residual and mark_node address the pixel given") {
+    const GridProblem<int> g = random_grid_problem<int>(rng, 9, 7, offsets);
+    GridMaxFlow<int> grid(9, 7, offsets);
+    build_grid(g, grid);
+    for (int p = 0; p < g.p.n; ++p)  // before a maxflow: what was added, source minus sink
+      CHECK(grid.terminal_residual(p) == g.p.source[static_cast<std::size_t>(p)] - g.p.sink[static_cast<std::size_t>(p)]);
+    const int flow = grid.maxflow();
+    for (int p = 0; p < g.p.n; p += 5) grid.mark_node(p);
+    CHECK(grid.maxflow(true) == flow);  // nothing changed: the same flow, the same cut
+    CHECK(g.p.cut(segmentation(grid, g.p.n)) == flow);
   }
 }
 
