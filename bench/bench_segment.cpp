@@ -142,13 +142,21 @@ void bench_maxflow(int reps) {
   int ours_fg = 0, cv_fg = 0, grid_fg = 0;
   MaxFlow<double> reused(n, static_cast<int>(edges.size()));
   GridMaxFlow<double> grid_reused(kW, kH, offsets);
+  // The node, terminal and edge calls of a build (the timed part).
+  auto fill_list = [&](MaxFlow<double>& g) {
+    g.add_nodes(n);
+    for (int p = 0; p < n; ++p) g.add_tedge(p, cs[static_cast<std::size_t>(p)], ct[static_cast<std::size_t>(p)]);
+    for (const PairwiseTerm& e : edges) g.add_edge(e.i, e.j, e.weight, e.weight);
+  };
+  auto fill_grid = [&](GridMaxFlow<double>& g) {
+    for (int p = 0; p < n; ++p) g.add_tedge(p, cs[static_cast<std::size_t>(p)], ct[static_cast<std::size_t>(p)]);
+    for (std::size_t e = 0; e < edges.size(); ++e) g.add_edge(edges[e].i, edge_offset[e], edges[e].weight, edges[e].weight);
+  };
   for (int rep = 0; rep <= reps; ++rep) {  // rep 0: warm-up
     {
       auto t0 = Clock::now();
       MaxFlow<double> g(n, static_cast<int>(edges.size()));
-      g.add_nodes(n);
-      for (int p = 0; p < n; ++p) g.add_tedge(p, cs[static_cast<std::size_t>(p)], ct[static_cast<std::size_t>(p)]);
-      for (const PairwiseTerm& e : edges) g.add_edge(e.i, e.j, e.weight, e.weight);
+      fill_list(g);
       const double b = since(t0);
       t0 = Clock::now();
       ours_flow = g.maxflow();
@@ -160,9 +168,7 @@ void bench_maxflow(int reps) {
     {  // the same object for every run: clear() keeps the memory
       auto t0 = Clock::now();
       reused.clear();
-      reused.add_nodes(n);
-      for (int p = 0; p < n; ++p) reused.add_tedge(p, cs[static_cast<std::size_t>(p)], ct[static_cast<std::size_t>(p)]);
-      for (const PairwiseTerm& e : edges) reused.add_edge(e.i, e.j, e.weight, e.weight);
+      fill_list(reused);
       const double b = since(t0);
       t0 = Clock::now();
       reused_flow = reused.maxflow();
@@ -172,8 +178,7 @@ void bench_maxflow(int reps) {
     {  // the grid: a fresh object, then one object for every run
       auto t0 = Clock::now();
       GridMaxFlow<double> g(kW, kH, offsets);
-      for (int p = 0; p < n; ++p) g.add_tedge(p, cs[static_cast<std::size_t>(p)], ct[static_cast<std::size_t>(p)]);
-      for (std::size_t e = 0; e < edges.size(); ++e) g.add_edge(edges[e].i, edge_offset[e], edges[e].weight, edges[e].weight);
+      fill_grid(g);
       const double b = since(t0);
       t0 = Clock::now();
       grid_flow = g.maxflow();
@@ -184,9 +189,7 @@ void bench_maxflow(int reps) {
 
       t0 = Clock::now();
       grid_reused.clear();
-      for (int p = 0; p < n; ++p) grid_reused.add_tedge(p, cs[static_cast<std::size_t>(p)], ct[static_cast<std::size_t>(p)]);
-      for (std::size_t e = 0; e < edges.size(); ++e)
-        grid_reused.add_edge(edges[e].i, edge_offset[e], edges[e].weight, edges[e].weight);
+      fill_grid(grid_reused);
       const double b2 = since(t0);
       t0 = Clock::now();
       grid_reused_flow = grid_reused.maxflow();

@@ -127,8 +127,8 @@ struct CaptureOptions {
   double restart_below_confidence = 0.86;
   /// [choice] Retries also fit by colour alone, without the sparse matches
   /// (retries: from `start` first and from the reference last; restarts:
-  /// from `start` last; capture_pose): where
-  /// the layers have little texture the matches point anywhere
+  /// from `start` last; capture_pose): where the layers have little texture
+  /// the matches point anywhere
   /// (bench_accuracy, low-texture: 9.45 → 2.51 px mean), and on a character
   /// stretched far from its drawing the matches of a flat region land where
   /// the vote's similarity transforms would put it unstretched.

@@ -775,11 +775,12 @@ class GridMaxFlow : public detail::BkMaxFlow<Cap, detail::GridArcs<Cap>> {
   /// to it, rev_cap back (both >= 0; additive). The neighbour must be on the
   /// grid. Added after a maxflow(), the flow is kept and the trees rebuilt.
   void add_edge(int p, int k, Cap cap, Cap rev_cap) {
-    const int i = node(p, "add_edge");
+    check_pixel(p, "add_edge");
     if (k < 0 || k >= static_cast<int>(offsets_.size())) throw std::out_of_range("GridMaxFlow::add_edge: offset index");
-    const int x = p % width_ + offsets_[static_cast<std::size_t>(k)].first;
-    const int y = p / width_ + offsets_[static_cast<std::size_t>(k)].second;
-    if (x < 0 || y < 0 || x >= width_ || y >= height_) throw std::out_of_range("GridMaxFlow::add_edge: the neighbour is off the grid");
+    const int x = p % width_, y = p / width_;
+    const int qx = x + offsets_[static_cast<std::size_t>(k)].first, qy = y + offsets_[static_cast<std::size_t>(k)].second;
+    if (qx < 0 || qy < 0 || qx >= width_ || qy >= height_) throw std::out_of_range("GridMaxFlow::add_edge: the neighbour is off the grid");
+    const int i = node_at(x, y);
     if (!(cap >= 0) || !(rev_cap >= 0)) throw std::invalid_argument("GridMaxFlow::add_edge: negative or NaN capacity");
     this->structure_changes();
     detail::GridArcs<Cap>& G = this->arcs_;
@@ -809,9 +810,13 @@ class GridMaxFlow : public detail::BkMaxFlow<Cap, detail::GridArcs<Cap>> {
   }
 
  private:
-  int node(int p, const char* what) const {
+  void check_pixel(int p, const char* what) const {
     if (p < 0 || p >= pixel_count()) throw std::out_of_range(std::string("GridMaxFlow::") + what + ": pixel index");
-    return (p / width_ + pad_) * stride_ + p % width_ + pad_;
+  }
+  int node_at(int x, int y) const { return (y + pad_) * stride_ + x + pad_; }
+  int node(int p, const char* what) const {
+    check_pixel(p, what);
+    return node_at(p % width_, p / width_);
   }
 
   int width_, height_;
