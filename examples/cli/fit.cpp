@@ -46,6 +46,8 @@ const char* kHelp =
     "  --model layered|single-layer|layered-rigid   lpuppet, or a baseline (SPEC.md §5)\n"
     "  --grid N              single-layer: handles on an N-cell grid (default 4)\n"
     "  --iterations N        at most N iterations per frame (default 12)\n"
+    "  --bare-weight W       tau_bare: how hard the character pixels the puppet leaves\n"
+    "                        bare pull its bendable layers (default 0.3; 0: off)\n"
     "  --pair-weight W       w_pair of the layer segmentation (default 7, SPEC.md;\n"
     "                        1 keeps the thin slivers a layer behind shows)\n"
     "  --threads N           threads (default 1; results do not depend on it)\n"
@@ -111,6 +113,7 @@ int run_fit(int argc, char** argv) {
   CaptureOptions options;
   options.max_iterations = static_cast<int>(args.integer("iterations", 12, 1, 100));
   options.threads = static_cast<int>(args.integer("threads", 1, 1, 256));
+  options.tau_bare = args.number("bare-weight", options.tau_bare, 0.0, 1000.0);
   options.segmentation.w_pair = args.number("pair-weight", options.segmentation.w_pair, 0.0, 1000.0);
   options.matching.match.seed = static_cast<std::uint64_t>(args.integer("seed", 0, 0, 2147483647L));
   const int grid = static_cast<int>(args.integer("grid", 4, 1, 64));

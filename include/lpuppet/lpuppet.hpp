@@ -9,6 +9,7 @@
 #include "core/filter.hpp"
 #include "core/geometry.hpp"
 #include "core/image.hpp"
+#include "core/nearest_pixel.hpp"
 #include "core/parallel.hpp"
 #include "core/scalar.hpp"
 
@@ -51,6 +52,7 @@
 #include "segment/soft_masks.hpp"
 
 // fit: registration of a puppet to a frame (SPEC §2)
+#include "fit/bare_pixels.hpp"
 #include "fit/baselines.hpp"
 #include "fit/capture.hpp"
 #include "fit/dense_registration.hpp"

@@ -464,6 +464,69 @@ inline ImageF gaussian_blur(const ImageF& in, double sigma) {
 
 }  // namespace lpuppet
 // ---- end lpuppet/core/filter.hpp ----
+// ---- begin lpuppet/core/nearest_pixel.hpp ----
+/// @file nearest_pixel.hpp
+/// The nearest marked pixel of every pixel of an image: a vector distance
+/// transform by two raster passes over the 8 neighbours (Danielsson's
+/// propagation), which keeps the source pixel and not only the distance.
+#include <cstddef>
+
+
+namespace lpuppet {
+
+/// Per pixel, the index (y·width + x) of a nearest marked pixel, −1 where no
+/// pixel is marked. The propagation is exact but for rare configurations
+/// where it settles on a pixel a fraction of a pixel farther than the
+/// nearest (at most about 0.1 px farther at 40 px, tests/core/nearest_pixel.cpp).
+/// @param marked  width·height flags, row by row (non-zero: marked)
+/// @return        width·height indices
+inline std::vector<int> nearest_marked_pixel(const std::vector<std::uint8_t>& marked, int width, int height) {
+  if (width < 0 || height < 0 || static_cast<std::size_t>(width) * static_cast<std::size_t>(height) != marked.size())
+    throw Error("", "nearest_marked_pixel: the flags are not width by height");
+  if (static_cast<long long>(width) * height > std::numeric_limits<int>::max())
+    throw Error("", "nearest_marked_pixel: the image has too many pixels for int indices");
+  const std::size_t n = marked.size();
+  std::vector<int> source(n, -1);
+  std::vector<long long> d2(n, std::numeric_limits<long long>::max());
+  for (std::size_t i = 0; i < n; ++i)
+    if (marked[i]) source[i] = static_cast<int>(i), d2[i] = 0;
+  // Takes the neighbour j's source for pixel (x, y) where it is nearer.
+  auto relax = [&](int x, int y, int j) {
+    const int s = source[static_cast<std::size_t>(j)];
+    if (s < 0) return;
+    const long long dx = s % width - x, dy = s / width - y, d = dx * dx + dy * dy;
+    const std::size_t i = static_cast<std::size_t>(y) * width + x;
+    if (d < d2[i]) d2[i] = d, source[i] = s;
+  };
+  for (int y = 0; y < height; ++y) {
+    for (int x = 0; x < width; ++x) {
+      const int i = y * width + x;
+      if (y > 0) {
+        if (x > 0) relax(x, y, i - width - 1);
+        relax(x, y, i - width);
+        if (x + 1 < width) relax(x, y, i - width + 1);
+      }
+      if (x > 0) relax(x, y, i - 1);
+    }
+    for (int x = width - 2; x >= 0; --x) relax(x, y, y * width + x + 1);
+  }
+  for (int y = height - 1; y >= 0; --y) {
+    for (int x = width - 1; x >= 0; --x) {
+      const int i = y * width + x;
+      if (y + 1 < height) {
+        if (x + 1 < width) relax(x, y, i + width + 1);
+        relax(x, y, i + width);
+        if (x > 0) relax(x, y, i + width - 1);
+      }
+      if (x + 1 < width) relax(x, y, i + 1);
+    }
+    for (int x = 1; x < width; ++x) relax(x, y, y * width + x - 1);
+  }
+  return source;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/core/nearest_pixel.hpp ----
 // ---- begin lpuppet/core/parallel.hpp ----
 /// @file parallel.hpp
 /// parallel_for over a fixed number of chunks: the split of work does not
@@ -1865,7 +1928,6 @@ inline void triangulate_layer(const Mask& alpha, const std::vector<Vec2d>& point
 /// V #V by 2 positions, F #F by 3 vertex indices.
 #include <Eigen/Sparse>
 #include <Eigen/SparseCholesky>
-#include <cstddef>
 #include <numeric>
 
 namespace lpuppet {
@@ -8688,6 +8750,161 @@ inline SoftMaskReport score_soft_masks(const SoftMasks& masks, const LabelImage&
 // ---- end lpuppet/segment/soft_masks.hpp ----
 
 // fit: registration of a puppet to a frame (SPEC §2)
+// ---- begin lpuppet/fit/bare_pixels.hpp ----
+/// @file bare_pixels.hpp
+/// [choice] E_bare, a term beyond SPEC §2.2: the character pixels that the
+/// puppet leaves bare. E_color (Eq. 8) runs over the puppet's own pixels and
+/// charges those that land off the character (its 1 − m), but asks nothing
+/// of the character pixels no layer reaches: a deformable layer fitted
+/// compact inside a character drawn stretched (a ghost's skirt half as wide
+/// again) matches its colours everywhere and costs almost nothing. Each bare
+/// character pixel p is paired, as in ICP, with the reference point q of
+/// the rendered pixel nearest to it:
+///   E_bare = (1 / N) Σ_p ‖P(Θ, q) − p‖²,
+/// N the character's sampled pixels, so that the term is the mean over the
+/// character and vanishes once the puppet covers it. The pairs are made
+/// again from each iteration's fit (capture_pose), and are plain squares:
+/// bare pixels 20–40 px away must pull hardest, not least.
+
+// ---- begin lpuppet/fit/target_frame.hpp ----
+/// @file target_frame.hpp
+/// A target frame f_i (SPEC §2): RGB and the character mask. The mask comes
+/// from the frame's alpha, from a known background colour (every pixel within
+/// 12/255 per channel of it that is connected to the image border is
+/// background, so that white eyes and buttons inside outlines stay character),
+/// or from a mask image given with the frame.
+
+
+namespace lpuppet {
+
+struct TargetFrame {
+  ImageF rgb;  ///< W by H by 3, colours in [0, 1]
+  Mask mask;   ///< W by H, the character where >= 128 (soft edges kept for the colour term)
+  int width() const { return rgb.width; }
+  int height() const { return rgb.height; }
+};
+
+/// The number of character pixels (mask >= 128).
+inline long character_pixel_count(const Mask& mask) {
+  long n = 0;
+  for (std::uint8_t v : mask.data) n += v >= 128;
+  return n;
+}
+
+/// The character mask of an RGB frame on a background colour (SPEC §2):
+/// background = the pixels within `tolerance` (per channel, colours in [0, 1])
+/// of `background` that are 4-connected to the image border; everything else
+/// is character (255).
+/// @param rgb         W by H by 3
+/// @param background  the background colour, [0, 1] per channel
+inline Mask mask_from_background(const ImageF& rgb, const std::array<float, 3>& background,
+                                 double tolerance = 12.0 / 255.0) {
+  const int W = rgb.width, H = rgb.height;
+  Mask mask(W, H, 1, 255);
+  if (W <= 0 || H <= 0) return mask;
+  const float tol = static_cast<float>(tolerance) + 1e-6f;
+  auto near_bg = [&](int x, int y) {
+    const float* p = rgb.pixel(x, y);
+    for (int c = 0; c < 3; ++c)
+      if (std::fabs(p[c] - background[c]) > tol) return false;
+    return true;
+  };
+  std::vector<int> stack;
+  auto push = [&](int x, int y) {
+    if (mask(x, y) == 255 && near_bg(x, y)) {
+      mask(x, y) = 0;
+      stack.push_back(y * W + x);
+    }
+  };
+  for (int x = 0; x < W; ++x) push(x, 0), push(x, H - 1);
+  for (int y = 0; y < H; ++y) push(0, y), push(W - 1, y);
+  while (!stack.empty()) {
+    const int i = stack.back();
+    stack.pop_back();
+    const int x = i % W, y = i / W;
+    if (x > 0) push(x - 1, y);
+    if (x + 1 < W) push(x + 1, y);
+    if (y > 0) push(x, y - 1);
+    if (y + 1 < H) push(x, y + 1);
+  }
+  return mask;
+}
+
+/// Checks a frame before it is fitted: sizes agree, and it shows a character.
+/// @param file  named in the error
+inline void check_target_frame(const TargetFrame& f, const std::string& file) {
+  if (f.rgb.empty() || f.rgb.channels != 3) throw Error(file, "the frame has no RGB pixels");
+  if (f.mask.width != f.rgb.width || f.mask.height != f.rgb.height || f.mask.channels != 1)
+    throw Error(file, "the mask is " + std::to_string(f.mask.width) + "x" + std::to_string(f.mask.height) +
+                          ", the frame " + std::to_string(f.rgb.width) + "x" + std::to_string(f.rgb.height));
+  if (character_pixel_count(f.mask) == 0) throw Error(file, "empty frame: no character pixels");
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/fit/target_frame.hpp ----
+
+namespace lpuppet {
+
+struct BarePixelOptions {
+  int stride = 2;                   ///< every stride-th pixel in x and y is sampled
+  double max_distance_px = 40;      ///< a bare pixel farther than this from the puppet pulls nothing
+  /// Only layers of several handles are pulled: a rigid layer cannot
+  /// stretch over bare pixels, and pulled toward those of a missing limb it
+  /// would only leave its own place. [choice]
+  bool bendable_layers_only = true;
+};
+
+/// The pairs of E_bare at a rendered pose, as correspondences: layer, the
+/// reference point under the rendered pixel nearest to a bare pixel, and
+/// the bare pixel. Each has the weight n / N (n pairs, N sampled character
+/// pixels), so that E_corrs's mean over the pairs is E_bare's mean over
+/// the character.
+/// @param puppet    the puppet rendered
+/// @param rendered  the puppet at the pose, W by H (render)
+/// @param mask      W by H, the character where >= 128
+/// @param judged    optional, W by H: only its non-zero pixels may be bare
+///                  (detail::capture::judged_pixels leaves out parts the
+///                  reference drawing hid behind a nearer layer)
+inline std::vector<Correspondence> bare_pixel_pairs(const Puppet& puppet, const Rendering& rendered, const Mask& mask,
+                                                    const BarePixelOptions& options = {},
+                                                    const Mask* judged = nullptr) {
+  const int W = mask.width, H = mask.height;
+  if (rendered.layer.width != W || rendered.layer.height != H)
+    throw Error("", "bare_pixel_pairs: the rendering is not the size of the mask");
+  if (judged && (judged->width != W || judged->height != H))
+    throw Error("", "bare_pixel_pairs: the judged pixels are not the size of the mask");
+  std::vector<std::uint8_t> shown(static_cast<std::size_t>(W) * static_cast<std::size_t>(H), 0);
+  for (std::size_t i = 0; i < shown.size(); ++i) {
+    const int l = rendered.layer.data[i];
+    shown[i] = l >= 0 && (!options.bendable_layers_only || puppet.layers[static_cast<std::size_t>(l)].handle_count() > 1);
+  }
+  const std::vector<int> nearest = nearest_marked_pixel(shown, W, H);
+  const int s = std::max(1, options.stride);
+  const double max_d2 = options.max_distance_px * options.max_distance_px;
+  std::vector<Correspondence> out;
+  long sampled = 0;
+  for (int y = 0; y < H; y += s)
+    for (int x = 0; x < W; x += s) {
+      if (mask(x, y) < 128) continue;
+      ++sampled;
+      const std::size_t i = static_cast<std::size_t>(y) * W + x;
+      // Bare: no layer shows the pixel (the rendered coverage is below half).
+      if (rendered.alpha.data[i] >= 128 || rendered.layer.data[i] >= 0 || (judged && !judged->data[i])) continue;
+      const int j = nearest[i];
+      if (j < 0) continue;
+      const int nx = j % W, ny = j / W;
+      if (double(nx - x) * (nx - x) + double(ny - y) * (ny - y) > max_d2) continue;
+      const Vec2d q(rendered.reference(nx, ny, 0), rendered.reference(nx, ny, 1));
+      if (!q.allFinite()) continue;
+      out.push_back({rendered.layer(nx, ny), q, Vec2d(x, y), 1.0});
+    }
+  const double weight = static_cast<double>(out.size()) / static_cast<double>(std::max(1L, sampled));
+  for (Correspondence& c : out) c.weight = weight;
+  return out;
+}
+
+}  // namespace lpuppet
+// ---- end lpuppet/fit/bare_pixels.hpp ----
 // ---- begin lpuppet/fit/baselines.hpp ----
 /// @file baselines.hpp
 /// The baselines of SPEC §5 (paper §6.3), as puppets fitted by the same code:
@@ -8815,7 +9032,9 @@ inline LabelImage puppet_labels(const ModelPuppet& model, const LabelImage& labe
 ///   sparse correspondence (§2.1: the reference drawing, then the puppet as
 ///     the last fit posed it, matched to the frame; per layer from the second
 ///     iteration on)
-///   → dense registration layer by layer in tree order, τ_color = 3·it (§2.2)
+///   → dense registration layer by layer in tree order, τ_color = 3·it (§2.2),
+///     with [choice] E_bare's pull toward the character pixels the last fit
+///     left bare (bare_pixels.hpp) from the second iteration on
 ///   → hard segmentation (§2.3) → soft masks (§2.4)
 /// until no vertex moves more than 0.05 px or 12 iterations. The puppet is
 /// read, never changed: texture completion (§2.5) is a separate, explicit step
@@ -8825,6 +9044,7 @@ inline LabelImage puppet_labels(const ModelPuppet& model, const LabelImage& labe
 /// @file dense_registration.hpp
 /// Dense registration (paper §4.2, SPEC §2.2): minimise
 ///   E(Θ) = τ_corrs E_corrs + τ_color E_color + τ_joint E_joint + τ_arap E_arap
+/// (+ τ_bare E_bare, fit/bare_pixels.hpp, where capture_pose gives its pairs)
 /// layer by layer in tree order, each parent held fixed for its children's
 /// joints, the global scale solved with the root and held for the children,
 /// coarse to fine over blurred copies of the target so that the basin is wide.
@@ -9090,6 +9310,12 @@ struct DenseRegistrationOptions {
   /// joint_consistency_px + joint_consistency_fraction · s‖q − j‖ (J: where the
   /// placed parent puts the joint j). 0: keep every match.
   double joint_consistency_px = 8.0;
+  /// [choice] E_bare (fit/bare_pixels.hpp): the pairs that pull the puppet
+  /// over the character pixels it leaves bare, made by capture_pose from
+  /// the previous iteration's fit, weighted by tau_bare, plain squares, in
+  /// every solve (the rotation search does not score them). 0: off.
+  std::vector<Correspondence> bare_pairs;
+  double tau_bare = 0;
   double joint_consistency_fraction = 0.1;
   int min_level_points = 1000;
   /// After the layer-by-layer pass, refine all layers and the scale together
@@ -9212,6 +9438,9 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
       if (options.tau_corrs > 0)
         add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, active, options.tau_corrs,
                                      options.correspondence_loss_px);
+      if (options.tau_bare > 0)
+        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, options.bare_pairs,
+                                     options.tau_bare);
       if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
       if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0) {
         double* parent_params = pose.layers[layer.parent].data();
@@ -9479,6 +9708,9 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
       if (options.tau_corrs > 0)
         add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, active, options.tau_corrs,
                                      options.correspondence_loss_px);
+      if (options.tau_bare > 0)
+        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, options.bare_pairs,
+                                     options.tau_bare);
       if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
       if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0)
         add_joint_residuals(problem, puppet, l, pose.layers[layer.parent].data(), params, options.tau_joint);
@@ -9508,82 +9740,6 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
 
 }  // namespace lpuppet
 // ---- end lpuppet/fit/dense_registration.hpp ----
-// ---- begin lpuppet/fit/target_frame.hpp ----
-/// @file target_frame.hpp
-/// A target frame f_i (SPEC §2): RGB and the character mask. The mask comes
-/// from the frame's alpha, from a known background colour (every pixel within
-/// 12/255 per channel of it that is connected to the image border is
-/// background, so that white eyes and buttons inside outlines stay character),
-/// or from a mask image given with the frame.
-
-
-namespace lpuppet {
-
-struct TargetFrame {
-  ImageF rgb;  ///< W by H by 3, colours in [0, 1]
-  Mask mask;   ///< W by H, the character where >= 128 (soft edges kept for the colour term)
-  int width() const { return rgb.width; }
-  int height() const { return rgb.height; }
-};
-
-/// The number of character pixels (mask >= 128).
-inline long character_pixel_count(const Mask& mask) {
-  long n = 0;
-  for (std::uint8_t v : mask.data) n += v >= 128;
-  return n;
-}
-
-/// The character mask of an RGB frame on a background colour (SPEC §2):
-/// background = the pixels within `tolerance` (per channel, colours in [0, 1])
-/// of `background` that are 4-connected to the image border; everything else
-/// is character (255).
-/// @param rgb         W by H by 3
-/// @param background  the background colour, [0, 1] per channel
-inline Mask mask_from_background(const ImageF& rgb, const std::array<float, 3>& background,
-                                 double tolerance = 12.0 / 255.0) {
-  const int W = rgb.width, H = rgb.height;
-  Mask mask(W, H, 1, 255);
-  if (W <= 0 || H <= 0) return mask;
-  const float tol = static_cast<float>(tolerance) + 1e-6f;
-  auto near_bg = [&](int x, int y) {
-    const float* p = rgb.pixel(x, y);
-    for (int c = 0; c < 3; ++c)
-      if (std::fabs(p[c] - background[c]) > tol) return false;
-    return true;
-  };
-  std::vector<int> stack;
-  auto push = [&](int x, int y) {
-    if (mask(x, y) == 255 && near_bg(x, y)) {
-      mask(x, y) = 0;
-      stack.push_back(y * W + x);
-    }
-  };
-  for (int x = 0; x < W; ++x) push(x, 0), push(x, H - 1);
-  for (int y = 0; y < H; ++y) push(0, y), push(W - 1, y);
-  while (!stack.empty()) {
-    const int i = stack.back();
-    stack.pop_back();
-    const int x = i % W, y = i / W;
-    if (x > 0) push(x - 1, y);
-    if (x + 1 < W) push(x + 1, y);
-    if (y > 0) push(x, y - 1);
-    if (y + 1 < H) push(x, y + 1);
-  }
-  return mask;
-}
-
-/// Checks a frame before it is fitted: sizes agree, and it shows a character.
-/// @param file  named in the error
-inline void check_target_frame(const TargetFrame& f, const std::string& file) {
-  if (f.rgb.empty() || f.rgb.channels != 3) throw Error(file, "the frame has no RGB pixels");
-  if (f.mask.width != f.rgb.width || f.mask.height != f.rgb.height || f.mask.channels != 1)
-    throw Error(file, "the mask is " + std::to_string(f.mask.width) + "x" + std::to_string(f.mask.height) +
-                          ", the frame " + std::to_string(f.rgb.width) + "x" + std::to_string(f.rgb.height));
-  if (character_pixel_count(f.mask) == 0) throw Error(file, "empty frame: no character pixels");
-}
-
-}  // namespace lpuppet
-// ---- end lpuppet/fit/target_frame.hpp ----
 
 namespace lpuppet {
 
@@ -9676,8 +9832,10 @@ struct CaptureOptions {
   /// the robust loss does not let the matches pull it back; and the matches
   /// of a character stretched far from its drawing can hold it compact (a
   /// ghost whose skirt's teeth matched the wrong teeth: 8.3 px at confidence
-  /// 0.82 from the reference, 2.1 px at 0.92 by colour alone).
-  double restart_below_confidence = 0.86;
+  /// 0.82 from the reference, 2.1 px at 0.92 by colour alone). 0.88 since
+  /// E_bare (tau_bare): the ghosts it stretches but whose wrong matches still
+  /// hold them off score 0.855–0.87, and are fitted well by colour alone.
+  double restart_below_confidence = 0.88;
   /// [choice] Retries also fit by colour alone, without the sparse matches
   /// (retries: from `start` first and from the reference last; restarts:
   /// from `start` last; capture_pose): where the layers have little texture
@@ -9700,6 +9858,13 @@ struct CaptureOptions {
   bool use_arap = true;
   bool use_joints = true;
   bool use_soft_masks = true;  ///< false: every layer is registered to the whole character mask
+  /// [choice] τ_bare of E_bare (fit/bare_pixels.hpp; 0: off): from the
+  /// second iteration on, each character pixel that the last fit leaves
+  /// bare pulls the nearest rendered pixel of a bendable layer, the pairs
+  /// made again every iteration (ICP). Measured (bench_accuracy, 5 seeds ×
+  /// 6 frames, against 0): see README.
+  double tau_bare = 0.3;
+  BarePixelOptions bare;
   int threads = 1;             ///< for the solver and the matching (results do not depend on it)
 };
 
@@ -9718,11 +9883,14 @@ struct CaptureProgress {
 using CaptureCallback = std::function<bool(const CaptureProgress&)>;
 
 /// The terms of E(Θ) (SPEC §2.2) at the fitted pose, each the mean over its
-/// elements summed over layers, and the weighted total.
+/// elements summed over layers, E_bare (bare_pixels.hpp) over the last
+/// iteration's pairs, and the weighted total.
 struct EnergyTerms {
-  double corrs = 0, color = 0, joint = 0, arap = 0;
-  double tau_corrs = 1, tau_color = 1, tau_joint = 1, tau_arap = 1;
-  double total() const { return tau_corrs * corrs + tau_color * color + tau_joint * joint + tau_arap * arap; }
+  double corrs = 0, color = 0, joint = 0, arap = 0, bare = 0;
+  double tau_corrs = 1, tau_color = 1, tau_joint = 1, tau_arap = 1, tau_bare = 0;
+  double total() const {
+    return tau_corrs * corrs + tau_color * color + tau_joint * joint + tau_arap * arap + tau_bare * bare;
+  }
 };
 
 struct CaptureResult {
@@ -9882,12 +10050,15 @@ inline std::vector<Correspondence> to_correspondences(const ImageMatch& m, const
 
 /// The energy terms of SPEC §2.2 at a pose.
 /// @param layer_targets  per layer the target of its colour term (null or empty: `target`)
+/// @param bare_pairs     E_bare's pairs (bare_pixel_pairs; empty: E_bare = 0)
 inline EnergyTerms energy_terms(const Puppet& puppet, const Pose& pose, const ColorTarget& target,
                                 const std::vector<Correspondence>& corrs,
-                                const std::vector<const ColorTarget*>& layer_targets = {}) {
+                                const std::vector<const ColorTarget*>& layer_targets = {},
+                                const std::vector<Correspondence>& bare_pairs = {}) {
   EnergyTerms e;
   const Rendering r = render(puppet, pose, RenderOptions{target.width(), target.height()});
   e.corrs = correspondence_energy(puppet, pose, corrs);
+  e.bare = correspondence_energy(puppet, pose, bare_pairs);
   for (int l = 0; l < puppet.layer_count(); ++l) {
     const Layer& layer = puppet.layers[l];
     const MeshLocator loc(layer.mesh);
@@ -10072,6 +10243,14 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       dense.search_keeps_start = true;
     }
     if (it > options.search_iterations) dense.rotation_range = dense.root_rotation_range = 0;
+    // E_bare's pairs, from the last fit (bare_pixels.hpp).
+    dense.tau_bare = it > 1 ? options.tau_bare : 0.0;
+    dense.bare_pairs.clear();
+    if (dense.tau_bare > 0) {
+      const Rendering fitted = render(puppet, pose, at_frame);
+      const Mask judged = judged_pixels(puppet, posed_vertices(puppet, pose), fitted, reference, frame.mask);
+      dense.bare_pairs = bare_pixel_pairs(puppet, fitted, frame.mask, options.bare, &judged);
+    }
     const Pose before = pose;
     pose = register_dense(puppet, pose, whole, corrs, dense, layer_targets);
     // §2.3 hard segmentation, §2.4 soft masks.
@@ -10105,9 +10284,9 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
     pr.moved_px = moved;
     pr.seconds = elapsed();
     if (progress) {
-      EnergyTerms e = energy_terms(puppet, pose, whole, corrs, layer_targets);
+      EnergyTerms e = energy_terms(puppet, pose, whole, corrs, layer_targets, dense.bare_pairs);
       e.tau_color = dense.tau_color, e.tau_corrs = dense.tau_corrs, e.tau_joint = dense.tau_joint,
-      e.tau_arap = dense.tau_arap;
+      e.tau_arap = dense.tau_arap, e.tau_bare = dense.tau_bare;
       pr.energy = e.total();
       if (!progress(pr)) {
         out.cancelled = true;
@@ -10130,9 +10309,10 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
   out.soft_masks = soft;
   out.matches = corrs;
   out.correspondence = labelled_correspondence(puppet, pose, seg.labels);
-  out.energy = energy_terms(puppet, pose, whole, corrs, layer_targets);
+  out.energy = energy_terms(puppet, pose, whole, corrs, layer_targets, dense.bare_pairs);
   out.energy.tau_color = dense.tau_color, out.energy.tau_corrs = dense.tau_corrs;
   out.energy.tau_joint = dense.tau_joint, out.energy.tau_arap = dense.tau_arap;
+  out.energy.tau_bare = dense.tau_bare;
   // Confidence: colour agreement of the labelled layers × overlap, over the
   // pixels the puppet can be judged on.
   const Mask judged = judged_pixels(puppet, posed_vertices(puppet, pose), out.rendering, reference, frame.mask);

@@ -4,7 +4,9 @@
 ///   sparse correspondence (§2.1: the reference drawing, then the puppet as
 ///     the last fit posed it, matched to the frame; per layer from the second
 ///     iteration on)
-///   → dense registration layer by layer in tree order, τ_color = 3·it (§2.2)
+///   → dense registration layer by layer in tree order, τ_color = 3·it (§2.2),
+///     with [choice] E_bare's pull toward the character pixels the last fit
+///     left bare (bare_pixels.hpp) from the second iteration on
 ///   → hard segmentation (§2.3) → soft masks (§2.4)
 /// until no vertex moves more than 0.05 px or 12 iterations. The puppet is
 /// read, never changed: texture completion (§2.5) is a separate, explicit step
@@ -29,6 +31,7 @@
 #include "../render/rasterize.hpp"
 #include "../segment/layers.hpp"
 #include "../segment/soft_masks.hpp"
+#include "bare_pixels.hpp"
 #include "dense_registration.hpp"
 #include "target_frame.hpp"
 
@@ -123,8 +126,10 @@ struct CaptureOptions {
   /// the robust loss does not let the matches pull it back; and the matches
   /// of a character stretched far from its drawing can hold it compact (a
   /// ghost whose skirt's teeth matched the wrong teeth: 8.3 px at confidence
-  /// 0.82 from the reference, 2.1 px at 0.92 by colour alone).
-  double restart_below_confidence = 0.86;
+  /// 0.82 from the reference, 2.1 px at 0.92 by colour alone). 0.88 since
+  /// E_bare (tau_bare): the ghosts it stretches but whose wrong matches still
+  /// hold them off score 0.855–0.87, and are fitted well by colour alone.
+  double restart_below_confidence = 0.88;
   /// [choice] Retries also fit by colour alone, without the sparse matches
   /// (retries: from `start` first and from the reference last; restarts:
   /// from `start` last; capture_pose): where the layers have little texture
@@ -147,6 +152,13 @@ struct CaptureOptions {
   bool use_arap = true;
   bool use_joints = true;
   bool use_soft_masks = true;  ///< false: every layer is registered to the whole character mask
+  /// [choice] τ_bare of E_bare (fit/bare_pixels.hpp; 0: off): from the
+  /// second iteration on, each character pixel that the last fit leaves
+  /// bare pulls the nearest rendered pixel of a bendable layer, the pairs
+  /// made again every iteration (ICP). Measured (bench_accuracy, 5 seeds ×
+  /// 6 frames, against 0): see README.
+  double tau_bare = 0.3;
+  BarePixelOptions bare;
   int threads = 1;             ///< for the solver and the matching (results do not depend on it)
 };
 
@@ -165,11 +177,14 @@ struct CaptureProgress {
 using CaptureCallback = std::function<bool(const CaptureProgress&)>;
 
 /// The terms of E(Θ) (SPEC §2.2) at the fitted pose, each the mean over its
-/// elements summed over layers, and the weighted total.
+/// elements summed over layers, E_bare (bare_pixels.hpp) over the last
+/// iteration's pairs, and the weighted total.
 struct EnergyTerms {
-  double corrs = 0, color = 0, joint = 0, arap = 0;
-  double tau_corrs = 1, tau_color = 1, tau_joint = 1, tau_arap = 1;
-  double total() const { return tau_corrs * corrs + tau_color * color + tau_joint * joint + tau_arap * arap; }
+  double corrs = 0, color = 0, joint = 0, arap = 0, bare = 0;
+  double tau_corrs = 1, tau_color = 1, tau_joint = 1, tau_arap = 1, tau_bare = 0;
+  double total() const {
+    return tau_corrs * corrs + tau_color * color + tau_joint * joint + tau_arap * arap + tau_bare * bare;
+  }
 };
 
 struct CaptureResult {
@@ -329,12 +344,15 @@ inline std::vector<Correspondence> to_correspondences(const ImageMatch& m, const
 
 /// The energy terms of SPEC §2.2 at a pose.
 /// @param layer_targets  per layer the target of its colour term (null or empty: `target`)
+/// @param bare_pairs     E_bare's pairs (bare_pixel_pairs; empty: E_bare = 0)
 inline EnergyTerms energy_terms(const Puppet& puppet, const Pose& pose, const ColorTarget& target,
                                 const std::vector<Correspondence>& corrs,
-                                const std::vector<const ColorTarget*>& layer_targets = {}) {
+                                const std::vector<const ColorTarget*>& layer_targets = {},
+                                const std::vector<Correspondence>& bare_pairs = {}) {
   EnergyTerms e;
   const Rendering r = render(puppet, pose, RenderOptions{target.width(), target.height()});
   e.corrs = correspondence_energy(puppet, pose, corrs);
+  e.bare = correspondence_energy(puppet, pose, bare_pairs);
   for (int l = 0; l < puppet.layer_count(); ++l) {
     const Layer& layer = puppet.layers[l];
     const MeshLocator loc(layer.mesh);
@@ -519,6 +537,14 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       dense.search_keeps_start = true;
     }
     if (it > options.search_iterations) dense.rotation_range = dense.root_rotation_range = 0;
+    // E_bare's pairs, from the last fit (bare_pixels.hpp).
+    dense.tau_bare = it > 1 ? options.tau_bare : 0.0;
+    dense.bare_pairs.clear();
+    if (dense.tau_bare > 0) {
+      const Rendering fitted = render(puppet, pose, at_frame);
+      const Mask judged = judged_pixels(puppet, posed_vertices(puppet, pose), fitted, reference, frame.mask);
+      dense.bare_pairs = bare_pixel_pairs(puppet, fitted, frame.mask, options.bare, &judged);
+    }
     const Pose before = pose;
     pose = register_dense(puppet, pose, whole, corrs, dense, layer_targets);
     // §2.3 hard segmentation, §2.4 soft masks.
@@ -552,9 +578,9 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
     pr.moved_px = moved;
     pr.seconds = elapsed();
     if (progress) {
-      EnergyTerms e = energy_terms(puppet, pose, whole, corrs, layer_targets);
+      EnergyTerms e = energy_terms(puppet, pose, whole, corrs, layer_targets, dense.bare_pairs);
       e.tau_color = dense.tau_color, e.tau_corrs = dense.tau_corrs, e.tau_joint = dense.tau_joint,
-      e.tau_arap = dense.tau_arap;
+      e.tau_arap = dense.tau_arap, e.tau_bare = dense.tau_bare;
       pr.energy = e.total();
       if (!progress(pr)) {
         out.cancelled = true;
@@ -577,9 +603,10 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
   out.soft_masks = soft;
   out.matches = corrs;
   out.correspondence = labelled_correspondence(puppet, pose, seg.labels);
-  out.energy = energy_terms(puppet, pose, whole, corrs, layer_targets);
+  out.energy = energy_terms(puppet, pose, whole, corrs, layer_targets, dense.bare_pairs);
   out.energy.tau_color = dense.tau_color, out.energy.tau_corrs = dense.tau_corrs;
   out.energy.tau_joint = dense.tau_joint, out.energy.tau_arap = dense.tau_arap;
+  out.energy.tau_bare = dense.tau_bare;
   // Confidence: colour agreement of the labelled layers × overlap, over the
   // pixels the puppet can be judged on.
   const Mask judged = judged_pixels(puppet, posed_vertices(puppet, pose), out.rendering, reference, frame.mask);

@@ -2,6 +2,7 @@
 /// @file dense_registration.hpp
 /// Dense registration (paper §4.2, SPEC §2.2): minimise
 ///   E(Θ) = τ_corrs E_corrs + τ_color E_color + τ_joint E_joint + τ_arap E_arap
+/// (+ τ_bare E_bare, fit/bare_pixels.hpp, where capture_pose gives its pairs)
 /// layer by layer in tree order, each parent held fixed for its children's
 /// joints, the global scale solved with the root and held for the children,
 /// coarse to fine over blurred copies of the target so that the basin is wide.
@@ -283,6 +284,12 @@ struct DenseRegistrationOptions {
   /// joint_consistency_px + joint_consistency_fraction · s‖q − j‖ (J: where the
   /// placed parent puts the joint j). 0: keep every match.
   double joint_consistency_px = 8.0;
+  /// [choice] E_bare (fit/bare_pixels.hpp): the pairs that pull the puppet
+  /// over the character pixels it leaves bare, made by capture_pose from
+  /// the previous iteration's fit, weighted by tau_bare, plain squares, in
+  /// every solve (the rotation search does not score them). 0: off.
+  std::vector<Correspondence> bare_pairs;
+  double tau_bare = 0;
   double joint_consistency_fraction = 0.1;
   int min_level_points = 1000;
   /// After the layer-by-layer pass, refine all layers and the scale together
@@ -405,6 +412,9 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
       if (options.tau_corrs > 0)
         add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, active, options.tau_corrs,
                                      options.correspondence_loss_px);
+      if (options.tau_bare > 0)
+        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, options.bare_pairs,
+                                     options.tau_bare);
       if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
       if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0) {
         double* parent_params = pose.layers[layer.parent].data();
@@ -672,6 +682,9 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
       if (options.tau_corrs > 0)
         add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, active, options.tau_corrs,
                                      options.correspondence_loss_px);
+      if (options.tau_bare > 0)
+        add_correspondence_residuals(problem, puppet, l, locators[l], params, &scale, options.bare_pairs,
+                                     options.tau_bare);
       if (options.tau_arap > 0) add_arap_residuals(problem, layer, params, options.tau_arap);
       if (layer.parent >= 0 && !layer.joints.empty() && options.tau_joint > 0)
         add_joint_residuals(problem, puppet, l, pose.layers[layer.parent].data(), params, options.tau_joint);
