@@ -16,7 +16,8 @@
 // started elsewhere, and by colour alone; 0: never), tau-bare-X (lpuppet with
 // E_bare's weight X, 0: off), bare-all-layers-X (E_bare at weight X pulling
 // rigid layers too), session-11 (the defaults before E_bare: tau_bare 0,
-// restart below 0.86), retry-iterations-N (each retry and restart runs N
+// restart below 0.86), bare-beside-rigid (E_bare also pulls from the bare
+// pixels nearer to a rigid layer than to a bendable one), retry-iterations-N (each retry and restart runs N
 // iterations before the most confident is run on) (default: lpuppet,
 // layered-rigid, floor; the single-layer models take ~25 s a frame). Frames: random poses of
 // the generator (limbs uniformly within ±90°, body ±15°, scale 0.9–1.1), each
@@ -137,6 +138,7 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
   if (method.rfind("rematch-", 0) == 0) o.rematch_iterations = std::atoi(method.c_str() + 8);
   if (method.rfind("w-pair-", 0) == 0) o.segmentation.w_pair = std::atof(method.c_str() + 7);
   if (method == "session-11") o.tau_bare = 0, o.restart_below_confidence = 0.86;  // the defaults before E_bare
+  if (method == "bare-beside-rigid") o.bare.skip_beside_rigid_layers = false;
   if (method.rfind("retry-iterations-", 0) == 0) o.retry_iterations = std::atoi(method.c_str() + 17);
   if (method.rfind("tau-bare-", 0) == 0) o.tau_bare = std::atof(method.c_str() + 9);
   if (method.rfind("bare-all-layers-", 0) == 0) o.tau_bare = std::atof(method.c_str() + 16), o.bare.bendable_layers_only = false;

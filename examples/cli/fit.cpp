@@ -92,7 +92,7 @@ std::string stem_of(const std::string& path) { return std::filesystem::path(path
 int run_fit(int argc, char** argv) {
   const Args args(argc, argv, 2,
                   {"puppet", "out", "track", "background", "masks", "from", "model", "grid", "iterations", "threads",
-                   "seed", "pair-weight"},
+                   "seed", "pair-weight", "bare-weight"},
                   {"quiet", "no-texture"});
   if (args.help()) {
     std::cout << kHelp;

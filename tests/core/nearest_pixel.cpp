@@ -50,7 +50,7 @@ TEST_CASE("nearest_marked_pixel against brute force on random images") {
   }
   MESSAGE(farther << " of " << pixels << " pixels got a farther pixel than the nearest, by at most " << worst
                   << " px");
-  CHECK(worst <= 0.5);
+  CHECK(worst <= 0.15);
   CHECK(farther * 1000 <= pixels);  // the propagation is exact but for rare configurations
 }
 

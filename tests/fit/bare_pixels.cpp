@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <lpuppet/fit/bare_pixels.hpp>
+#include <lpuppet/fit/capture.hpp>
 #include <lpuppet/fit/dense_registration.hpp>
 
 #include "../support/hand_puppet.hpp"
@@ -105,6 +106,53 @@ TEST_CASE("bare_pixel_pairs: each sampled bare pixel pairs with the nearest rend
   }
 }
 
+TEST_CASE("bare_pixel_pairs at a posed layer: the reference point under the nearest rendered pixel") {
+  const Puppet p = box_puppet(true);
+  Pose pose = Pose::reference(p);
+  for (int h = 0; h < 2; ++h) pose.layers[0][3 * h + 1] = 5, pose.layers[0][3 * h + 2] = 3;  // the box moved by (5, 3)
+  const Rendering r = render(p, pose, RenderOptions{100, 80});
+  const std::vector<Correspondence> pairs = bare_pixel_pairs(p, r, rect_mask(10, 23, 95, 63));
+  REQUIRE(pairs.size() > 100);
+  for (const Correspondence& c : pairs) {
+    // The box now covers [35, 75) × [23, 63); the pixel nearest (x, y) is the
+    // clamped one, and the reference point under it is 5 px left, 3 px up.
+    const double nx = std::clamp(c.target.x(), 35.0, 74.0), ny = std::clamp(c.target.y(), 23.0, 62.0);
+    CHECK(c.reference.x() == doctest::Approx(nx - 5).epsilon(1e-6));
+    CHECK(c.reference.y() == doctest::Approx(ny - 3).epsilon(1e-6));
+  }
+  BarePixelOptions none;
+  none.max_distance_px = 0;
+  CHECK(bare_pixel_pairs(p, r, rect_mask(10, 23, 95, 63), none).empty());
+}
+
+TEST_CASE("bare_pixel_pairs: a bare pixel nearer to a rigid layer than to a bendable one pulls nothing") {
+  // A bendable box over [30, 70) and a rigid one over [75, 90), both rows
+  // [20, 60); the character spans [10, 95): bare on the left, in the gap
+  // [70, 75) and right of the rigid box.
+  Puppet p = box_puppet(true);
+  p.layers.push_back(test::rect_layer("rigid", 100, 80, 75, 20, 90, 60, 2, {Vec2d(82, 40)}));
+  p.layers[1].parent = 0;
+  p.centroid = opaque_centroid(p);
+  const Rendering r = render(p, Pose::reference(p));
+  const Mask mask = rect_mask(10, 20, 95, 60);
+  BarePixelOptions o;
+  o.stride = 1;
+  const std::vector<Correspondence> pairs = bare_pixel_pairs(p, r, mask, o);
+  REQUIRE(!pairs.empty());
+  int gap = 0;
+  for (const Correspondence& c : pairs) {
+    CHECK(c.layer == 0);
+    // 72 is as near to the rigid box (75) as to the bendable one (69): it pulls; 73 and 74 do not.
+    CHECK(c.target.x() <= 72);
+    gap += c.target.x() >= 70;
+  }
+  CHECK(gap == 3 * 40);
+  o.skip_beside_rigid_layers = false;
+  int beyond = 0;
+  for (const Correspondence& c : bare_pixel_pairs(p, r, mask, o)) beyond += c.target.x() >= 90;
+  CHECK(beyond == 5 * 40);  // 21–25 px from the bendable box, within 40
+}
+
 TEST_CASE("E_bare stretches a flat bendable layer over a character drawn wider, where colour alone keeps it") {
   // The character is the box drawn 1.5 times as wide, in the box's colour:
   // every pixel of the unstretched box matches it, so E_color is at its
@@ -137,4 +185,32 @@ TEST_CASE("E_bare stretches a flat bendable layer over a character drawn wider, 
   CHECK(10 * without >= 9 * bare_at_start);  // colour alone leaves the box compact
   CHECK(2 * with < bare_at_start);
   CHECK(with_more < with);
+}
+
+TEST_CASE("capture_pose: E_bare from the second iteration, tau_bare 0 turns it off") {
+  const Puppet p = box_puppet(true);
+  const Mask mask = rect_mask(20, 20, 80, 60);
+  TargetFrame frame{ImageF(100, 80, 3, 1.f), mask};
+  for (std::size_t i = 0; i < mask.data.size(); ++i)
+    if (mask.data[i]) frame.rgb.data[3 * i] = frame.rgb.data[3 * i + 1] = frame.rgb.data[3 * i + 2] = 0.6f;
+  CaptureOptions o;
+  o.retry_below_confidence = o.restart_below_confidence = 0;
+  o.max_iterations = 6;
+  o.convergence_px = o.settled_px = o.settled_mean_px = 0;  // all 6 iterations
+  const CaptureResult with = capture_pose(p, Pose::reference(p), frame, o);
+  CHECK(with.energy.tau_bare == doctest::Approx(0.3));
+  o.tau_bare = 0;
+  const CaptureResult without = capture_pose(p, Pose::reference(p), frame, o);
+  CHECK(without.energy.tau_bare == 0);
+  CHECK(without.energy.bare == 0);
+  const long bare_with = bare_count(with.rendering, mask), bare_without = bare_count(without.rendering, mask);
+  MESSAGE("bare pixels after capture_pose: " << bare_with << " with E_bare, " << bare_without << " without");
+  CHECK(2 * bare_with < bare_without);
+  CHECK(with.overlap > without.overlap);
+  // One iteration: no pairs yet (they come from the last fit).
+  o.tau_bare = 0.3;
+  o.max_iterations = 1;
+  const CaptureResult one = capture_pose(p, Pose::reference(p), frame, o);
+  CHECK(one.energy.tau_bare == 0);
+  CHECK(one.energy.bare == 0);
 }

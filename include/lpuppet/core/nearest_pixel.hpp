@@ -14,8 +14,9 @@ namespace lpuppet {
 
 /// Per pixel, the index (y·width + x) of a nearest marked pixel, −1 where no
 /// pixel is marked. The propagation is exact but for rare configurations
-/// where it settles on a pixel a fraction of a pixel farther than the
-/// nearest (at most about 0.1 px farther at 40 px, tests/core/nearest_pixel.cpp).
+/// where it settles on a pixel a few hundredths of a pixel farther than the
+/// nearest (tests/core/nearest_pixel.cpp: none in 140,000 random pixels;
+/// elsewhere 1 in 1.5 million, 0.04 px farther).
 /// @param marked  width·height flags, row by row (non-zero: marked)
 /// @return        width·height indices
 inline std::vector<int> nearest_marked_pixel(const std::vector<std::uint8_t>& marked, int width, int height) {

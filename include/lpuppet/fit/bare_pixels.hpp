@@ -28,18 +28,24 @@ namespace lpuppet {
 
 struct BarePixelOptions {
   int stride = 2;                   ///< every stride-th pixel in x and y is sampled
-  double max_distance_px = 40;      ///< a bare pixel farther than this from the puppet pulls nothing
+  double max_distance_px = 40;      ///< a bare pixel farther than this from the puppet pulls nothing (<= 0: none pulls)
   /// Only layers of several handles are pulled: a rigid layer cannot
   /// stretch over bare pixels, and pulled toward those of a missing limb it
   /// would only leave its own place. [choice]
   bool bendable_layers_only = true;
+  /// [choice] With bendable_layers_only, a bare pixel nearer to a rigid
+  /// layer than to any bendable one pulls nothing: it is most likely that
+  /// rigid limb's, misplaced or hidden, and a body pulled over it is bent
+  /// out of shape.
+  bool skip_beside_rigid_layers = true;
 };
 
 /// The pairs of E_bare at a rendered pose, as correspondences: layer, the
 /// reference point under the rendered pixel nearest to a bare pixel, and
 /// the bare pixel. Each has the weight n / N (n pairs, N sampled character
-/// pixels), so that E_corrs's mean over the pairs is E_bare's mean over
-/// the character.
+/// pixels, those left out by `judged` included: the term stays a mean over
+/// the whole character), so that E_corrs's mean over the pairs is E_bare's
+/// mean over the character.
 /// @param puppet    the puppet rendered
 /// @param rendered  the puppet at the pose, W by H (render)
 /// @param mask      W by H, the character where >= 128
@@ -60,8 +66,17 @@ inline std::vector<Correspondence> bare_pixel_pairs(const Puppet& puppet, const 
     shown[i] = l >= 0 && (!options.bendable_layers_only || puppet.layers[static_cast<std::size_t>(l)].handle_count() > 1);
   }
   const std::vector<int> nearest = nearest_marked_pixel(shown, W, H);
+  // The nearest rendered pixel of any layer, where rigid layers are left out above.
+  std::vector<int> nearest_any;
+  if (options.bendable_layers_only && options.skip_beside_rigid_layers) {
+    std::vector<std::uint8_t> any(shown.size(), 0);
+    for (std::size_t i = 0; i < any.size(); ++i) any[i] = rendered.layer.data[i] >= 0;
+    nearest_any = nearest_marked_pixel(any, W, H);
+  }
+  auto squared_distance = [W](int j, int x, int y) { return double(j % W - x) * (j % W - x) + double(j / W - y) * (j / W - y); };
   const int s = std::max(1, options.stride);
-  const double max_d2 = options.max_distance_px * options.max_distance_px;
+  // A limit of 0 or less (or NaN) leaves no pair.
+  const double max_d2 = options.max_distance_px > 0 ? options.max_distance_px * options.max_distance_px : -1.0;
   std::vector<Correspondence> out;
   long sampled = 0;
   for (int y = 0; y < H; y += s)
@@ -74,7 +89,9 @@ inline std::vector<Correspondence> bare_pixel_pairs(const Puppet& puppet, const 
       const int j = nearest[i];
       if (j < 0) continue;
       const int nx = j % W, ny = j / W;
-      if (double(nx - x) * (nx - x) + double(ny - y) * (ny - y) > max_d2) continue;
+      const double d2 = squared_distance(j, x, y);
+      if (!(d2 <= max_d2)) continue;
+      if (!nearest_any.empty() && nearest_any[i] >= 0 && squared_distance(nearest_any[i], x, y) < d2) continue;
       const Vec2d q(rendered.reference(nx, ny, 0), rendered.reference(nx, ny, 1));
       if (!q.allFinite()) continue;
       out.push_back({rendered.layer(nx, ny), q, Vec2d(x, y), 1.0});

@@ -4,6 +4,8 @@
 /// - single-layer ARAP (after Sýkora et al. 2009): one layer for the whole
 ///   character (the reference composite), handles on a regular grid;
 /// - layered rigid (after GOTT, Zhu et al. 2016): every layer one handle.
+/// Fitted with the same CaptureOptions, E_bare included: it pulls the
+/// single layer (bendable) and leaves layered rigid's layers alone.
 #include <algorithm>
 #include <cmath>
 #include <limits>

@@ -128,9 +128,12 @@ struct CaptureOptions {
   /// ghost whose skirt's teeth matched the wrong teeth: 8.3 px at confidence
   /// 0.82 from the reference, 2.1 px at 0.92 by colour alone). 0.88 since
   /// E_bare (tau_bare): the ghosts it stretches but whose wrong matches still
-  /// hold them off score 0.855–0.87, and are fitted well by colour alone.
+  /// hold them off score 0.855–0.87, and the fit without the matches then
+  /// wins (bench_accuracy, deformable seed 2 frame 0, with E_bare: 5.35 px at
+  /// 0.86 with the restart below 0.86, 1.18 px at 0.95 with it below 0.88).
   double restart_below_confidence = 0.88;
   /// [choice] Retries also fit by colour alone, without the sparse matches
+  /// (E_bare, a pull toward the character too, stays: tau_bare)
   /// (retries: from `start` first and from the reference last; restarts:
   /// from `start` last; capture_pose): where the layers have little texture
   /// the matches point anywhere
@@ -147,6 +150,8 @@ struct CaptureOptions {
   double recentre_below_iou = 0.3;
 
   // Ablations (the paper's Figure 8) and the one-pass variant.
+  // E_bare is not one of the paper's terms: tau_bare = 0 turns it off, and
+  // use_correspondences = false leaves it on.
   bool use_correspondences = true;
   bool use_color = true;
   bool use_arap = true;
@@ -177,8 +182,11 @@ struct CaptureProgress {
 using CaptureCallback = std::function<bool(const CaptureProgress&)>;
 
 /// The terms of E(Θ) (SPEC §2.2) at the fitted pose, each the mean over its
-/// elements summed over layers, E_bare (bare_pixels.hpp) over the last
-/// iteration's pairs, and the weighted total.
+/// elements summed over layers, E_bare (bare_pixels.hpp) over the pairs of
+/// the last iteration (made from the pose before its solve, so not 0 at a
+/// fit that now covers the character), and the weighted total. tau_bare is
+/// 0 unless set: energy_terms leaves E_bare out of the total, and
+/// capture_pose sets the weights it used (0 in a fit's first iteration).
 struct EnergyTerms {
   double corrs = 0, color = 0, joint = 0, arap = 0, bare = 0;
   double tau_corrs = 1, tau_color = 1, tau_joint = 1, tau_arap = 1, tau_bare = 0;
@@ -404,7 +412,8 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 /// options.restart_below_confidence is tried again the same way, from `start`
 /// with plain squares, then from the reference pose (if it started
 /// elsewhere), then from `start` by colour alone, until one reaches
-/// restart_below_confidence.
+/// restart_below_confidence. ("By colour alone": without the sparse
+/// matches; E_bare stays, CaptureOptions::tau_bare.)
 /// @param puppet    a built puppet
 /// @param start     the starting pose Θ_0 (the reference, or the fit of the frame this one follows)
 /// @param frame     the target: RGB and the character mask (any size)
@@ -510,6 +519,14 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
   const long frame_pixels = character_pixel_count(frame.mask);
   bool rematch = true;
   for (int it = std::max(1, first_iteration); it <= std::max(1, options.max_iterations); ++it) {
+    // The puppet at the pose this iteration starts from, rendered once for
+    // the sparse step and E_bare's pairs (whichever asks first).
+    Rendering at_start;
+    bool rendered_at_start = false;
+    auto start_rendering = [&]() -> const Rendering& {
+      if (!rendered_at_start) at_start = render(puppet, pose, at_frame), rendered_at_start = true;
+      return at_start;
+    };
     // §2.1 sparse correspondence; per layer inside the soft masks from the second iteration.
     if (options.use_correspondences && rematch) {
       // [choice] The first iteration has no soft masks yet: every layer is
@@ -518,10 +535,8 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       // Paper §4.1: the puppet deformed by the current parameters is the image matched.
       // A fit that left the frame, or shrank to a speck, falls back on the drawing.
       const bool try_posed = options.match_posed_from > 0 && it >= options.match_posed_from;
-      const Rendering posed = try_posed ? render(puppet, pose, at_frame) : Rendering{};
-      const bool match_posed =
-          try_posed && 10 * character_pixel_count(posed.alpha) >= frame_pixels;
-      const Rendering& source = match_posed ? posed : reference;
+      const bool match_posed = try_posed && 10 * character_pixel_count(start_rendering().alpha) >= frame_pixels;
+      const Rendering& source = match_posed ? start_rendering() : reference;
       const ImageMatch m = match_images(source.color, source.alpha, frame.rgb, frame.mask, matching, &source.layer,
                                         soft.empty() ? &whole_masks : &soft);
       corrs = to_correspondences(m, source, options.min_match_confidence);
@@ -541,7 +556,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
     dense.tau_bare = it > 1 ? options.tau_bare : 0.0;
     dense.bare_pairs.clear();
     if (dense.tau_bare > 0) {
-      const Rendering fitted = render(puppet, pose, at_frame);
+      const Rendering& fitted = start_rendering();
       const Mask judged = judged_pixels(puppet, posed_vertices(puppet, pose), fitted, reference, frame.mask);
       dense.bare_pairs = bare_pixel_pairs(puppet, fitted, frame.mask, options.bare, &judged);
     }

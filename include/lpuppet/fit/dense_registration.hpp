@@ -284,13 +284,15 @@ struct DenseRegistrationOptions {
   /// joint_consistency_px + joint_consistency_fraction · s‖q − j‖ (J: where the
   /// placed parent puts the joint j). 0: keep every match.
   double joint_consistency_px = 8.0;
+  double joint_consistency_fraction = 0.1;
   /// [choice] E_bare (fit/bare_pixels.hpp): the pairs that pull the puppet
-  /// over the character pixels it leaves bare, made by capture_pose from
-  /// the previous iteration's fit, weighted by tau_bare, plain squares, in
-  /// every solve (the rotation search does not score them). 0: off.
+  /// over the character pixels it leaves bare, weighted by tau_bare (0:
+  /// off), plain squares, in every solve. capture_pose sets both in each
+  /// iteration (from CaptureOptions::tau_bare and the last fit; what is
+  /// set here is overwritten). The rotation search neither scores them nor
+  /// uses them to choose among its solved candidates.
   std::vector<Correspondence> bare_pairs;
   double tau_bare = 0;
-  double joint_consistency_fraction = 0.1;
   int min_level_points = 1000;
   /// After the layer-by-layer pass, refine all layers and the scale together
   /// on the finest level (the same energy, every block free).
