@@ -476,8 +476,9 @@ namespace lpuppet {
 
 /// Per pixel, the index (y·width + x) of a nearest marked pixel, −1 where no
 /// pixel is marked. The propagation is exact but for rare configurations
-/// where it settles on a pixel a fraction of a pixel farther than the
-/// nearest (at most about 0.1 px farther at 40 px, tests/core/nearest_pixel.cpp).
+/// where it settles on a pixel a few hundredths of a pixel farther than the
+/// nearest (tests/core/nearest_pixel.cpp: none in 140,000 random pixels;
+/// elsewhere 1 in 1.5 million, 0.04 px farther).
 /// @param marked  width·height flags, row by row (non-zero: marked)
 /// @return        width·height indices
 inline std::vector<int> nearest_marked_pixel(const std::vector<std::uint8_t>& marked, int width, int height) {
@@ -8847,18 +8848,24 @@ namespace lpuppet {
 
 struct BarePixelOptions {
   int stride = 2;                   ///< every stride-th pixel in x and y is sampled
-  double max_distance_px = 40;      ///< a bare pixel farther than this from the puppet pulls nothing
+  double max_distance_px = 40;      ///< a bare pixel farther than this from the puppet pulls nothing (<= 0: none pulls)
   /// Only layers of several handles are pulled: a rigid layer cannot
   /// stretch over bare pixels, and pulled toward those of a missing limb it
   /// would only leave its own place. [choice]
   bool bendable_layers_only = true;
+  /// [choice] With bendable_layers_only, a bare pixel nearer to a rigid
+  /// layer than to any bendable one pulls nothing: it is most likely that
+  /// rigid limb's, misplaced or hidden, and a body pulled over it is bent
+  /// out of shape.
+  bool skip_beside_rigid_layers = true;
 };
 
 /// The pairs of E_bare at a rendered pose, as correspondences: layer, the
 /// reference point under the rendered pixel nearest to a bare pixel, and
 /// the bare pixel. Each has the weight n / N (n pairs, N sampled character
-/// pixels), so that E_corrs's mean over the pairs is E_bare's mean over
-/// the character.
+/// pixels, those left out by `judged` included: the term stays a mean over
+/// the whole character), so that E_corrs's mean over the pairs is E_bare's
+/// mean over the character.
 /// @param puppet    the puppet rendered
 /// @param rendered  the puppet at the pose, W by H (render)
 /// @param mask      W by H, the character where >= 128
@@ -8879,8 +8886,17 @@ inline std::vector<Correspondence> bare_pixel_pairs(const Puppet& puppet, const 
     shown[i] = l >= 0 && (!options.bendable_layers_only || puppet.layers[static_cast<std::size_t>(l)].handle_count() > 1);
   }
   const std::vector<int> nearest = nearest_marked_pixel(shown, W, H);
+  // The nearest rendered pixel of any layer, where rigid layers are left out above.
+  std::vector<int> nearest_any;
+  if (options.bendable_layers_only && options.skip_beside_rigid_layers) {
+    std::vector<std::uint8_t> any(shown.size(), 0);
+    for (std::size_t i = 0; i < any.size(); ++i) any[i] = rendered.layer.data[i] >= 0;
+    nearest_any = nearest_marked_pixel(any, W, H);
+  }
+  auto squared_distance = [W](int j, int x, int y) { return double(j % W - x) * (j % W - x) + double(j / W - y) * (j / W - y); };
   const int s = std::max(1, options.stride);
-  const double max_d2 = options.max_distance_px * options.max_distance_px;
+  // A limit of 0 or less (or NaN) leaves no pair.
+  const double max_d2 = options.max_distance_px > 0 ? options.max_distance_px * options.max_distance_px : -1.0;
   std::vector<Correspondence> out;
   long sampled = 0;
   for (int y = 0; y < H; y += s)
@@ -8893,7 +8909,9 @@ inline std::vector<Correspondence> bare_pixel_pairs(const Puppet& puppet, const 
       const int j = nearest[i];
       if (j < 0) continue;
       const int nx = j % W, ny = j / W;
-      if (double(nx - x) * (nx - x) + double(ny - y) * (ny - y) > max_d2) continue;
+      const double d2 = squared_distance(j, x, y);
+      if (!(d2 <= max_d2)) continue;
+      if (!nearest_any.empty() && nearest_any[i] >= 0 && squared_distance(nearest_any[i], x, y) < d2) continue;
       const Vec2d q(rendered.reference(nx, ny, 0), rendered.reference(nx, ny, 1));
       if (!q.allFinite()) continue;
       out.push_back({rendered.layer(nx, ny), q, Vec2d(x, y), 1.0});
@@ -8911,6 +8929,8 @@ inline std::vector<Correspondence> bare_pixel_pairs(const Puppet& puppet, const 
 /// - single-layer ARAP (after Sýkora et al. 2009): one layer for the whole
 ///   character (the reference composite), handles on a regular grid;
 /// - layered rigid (after GOTT, Zhu et al. 2016): every layer one handle.
+/// Fitted with the same CaptureOptions, E_bare included: it pulls the
+/// single layer (bendable) and leaves layered rigid's layers alone.
 
 
 namespace lpuppet {
@@ -9310,13 +9330,15 @@ struct DenseRegistrationOptions {
   /// joint_consistency_px + joint_consistency_fraction · s‖q − j‖ (J: where the
   /// placed parent puts the joint j). 0: keep every match.
   double joint_consistency_px = 8.0;
+  double joint_consistency_fraction = 0.1;
   /// [choice] E_bare (fit/bare_pixels.hpp): the pairs that pull the puppet
-  /// over the character pixels it leaves bare, made by capture_pose from
-  /// the previous iteration's fit, weighted by tau_bare, plain squares, in
-  /// every solve (the rotation search does not score them). 0: off.
+  /// over the character pixels it leaves bare, weighted by tau_bare (0:
+  /// off), plain squares, in every solve. capture_pose sets both in each
+  /// iteration (from CaptureOptions::tau_bare and the last fit; what is
+  /// set here is overwritten). The rotation search neither scores them nor
+  /// uses them to choose among its solved candidates.
   std::vector<Correspondence> bare_pairs;
   double tau_bare = 0;
-  double joint_consistency_fraction = 0.1;
   int min_level_points = 1000;
   /// After the layer-by-layer pass, refine all layers and the scale together
   /// on the finest level (the same energy, every block free).
@@ -9834,9 +9856,12 @@ struct CaptureOptions {
   /// ghost whose skirt's teeth matched the wrong teeth: 8.3 px at confidence
   /// 0.82 from the reference, 2.1 px at 0.92 by colour alone). 0.88 since
   /// E_bare (tau_bare): the ghosts it stretches but whose wrong matches still
-  /// hold them off score 0.855–0.87, and are fitted well by colour alone.
+  /// hold them off score 0.855–0.87, and the fit without the matches then
+  /// wins (bench_accuracy, deformable seed 2 frame 0, with E_bare: 5.35 px at
+  /// 0.86 with the restart below 0.86, 1.18 px at 0.95 with it below 0.88).
   double restart_below_confidence = 0.88;
   /// [choice] Retries also fit by colour alone, without the sparse matches
+  /// (E_bare, a pull toward the character too, stays: tau_bare)
   /// (retries: from `start` first and from the reference last; restarts:
   /// from `start` last; capture_pose): where the layers have little texture
   /// the matches point anywhere
@@ -9853,6 +9878,8 @@ struct CaptureOptions {
   double recentre_below_iou = 0.3;
 
   // Ablations (the paper's Figure 8) and the one-pass variant.
+  // E_bare is not one of the paper's terms: tau_bare = 0 turns it off, and
+  // use_correspondences = false leaves it on.
   bool use_correspondences = true;
   bool use_color = true;
   bool use_arap = true;
@@ -9883,8 +9910,11 @@ struct CaptureProgress {
 using CaptureCallback = std::function<bool(const CaptureProgress&)>;
 
 /// The terms of E(Θ) (SPEC §2.2) at the fitted pose, each the mean over its
-/// elements summed over layers, E_bare (bare_pixels.hpp) over the last
-/// iteration's pairs, and the weighted total.
+/// elements summed over layers, E_bare (bare_pixels.hpp) over the pairs of
+/// the last iteration (made from the pose before its solve, so not 0 at a
+/// fit that now covers the character), and the weighted total. tau_bare is
+/// 0 unless set: energy_terms leaves E_bare out of the total, and
+/// capture_pose sets the weights it used (0 in a fit's first iteration).
 struct EnergyTerms {
   double corrs = 0, color = 0, joint = 0, arap = 0, bare = 0;
   double tau_corrs = 1, tau_color = 1, tau_joint = 1, tau_arap = 1, tau_bare = 0;
@@ -10110,7 +10140,8 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 /// options.restart_below_confidence is tried again the same way, from `start`
 /// with plain squares, then from the reference pose (if it started
 /// elsewhere), then from `start` by colour alone, until one reaches
-/// restart_below_confidence.
+/// restart_below_confidence. ("By colour alone": without the sparse
+/// matches; E_bare stays, CaptureOptions::tau_bare.)
 /// @param puppet    a built puppet
 /// @param start     the starting pose Θ_0 (the reference, or the fit of the frame this one follows)
 /// @param frame     the target: RGB and the character mask (any size)
@@ -10216,6 +10247,14 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
   const long frame_pixels = character_pixel_count(frame.mask);
   bool rematch = true;
   for (int it = std::max(1, first_iteration); it <= std::max(1, options.max_iterations); ++it) {
+    // The puppet at the pose this iteration starts from, rendered once for
+    // the sparse step and E_bare's pairs (whichever asks first).
+    Rendering at_start;
+    bool rendered_at_start = false;
+    auto start_rendering = [&]() -> const Rendering& {
+      if (!rendered_at_start) at_start = render(puppet, pose, at_frame), rendered_at_start = true;
+      return at_start;
+    };
     // §2.1 sparse correspondence; per layer inside the soft masks from the second iteration.
     if (options.use_correspondences && rematch) {
       // [choice] The first iteration has no soft masks yet: every layer is
@@ -10224,10 +10263,8 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
       // Paper §4.1: the puppet deformed by the current parameters is the image matched.
       // A fit that left the frame, or shrank to a speck, falls back on the drawing.
       const bool try_posed = options.match_posed_from > 0 && it >= options.match_posed_from;
-      const Rendering posed = try_posed ? render(puppet, pose, at_frame) : Rendering{};
-      const bool match_posed =
-          try_posed && 10 * character_pixel_count(posed.alpha) >= frame_pixels;
-      const Rendering& source = match_posed ? posed : reference;
+      const bool match_posed = try_posed && 10 * character_pixel_count(start_rendering().alpha) >= frame_pixels;
+      const Rendering& source = match_posed ? start_rendering() : reference;
       const ImageMatch m = match_images(source.color, source.alpha, frame.rgb, frame.mask, matching, &source.layer,
                                         soft.empty() ? &whole_masks : &soft);
       corrs = to_correspondences(m, source, options.min_match_confidence);
@@ -10247,7 +10284,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
     dense.tau_bare = it > 1 ? options.tau_bare : 0.0;
     dense.bare_pairs.clear();
     if (dense.tau_bare > 0) {
-      const Rendering fitted = render(puppet, pose, at_frame);
+      const Rendering& fitted = start_rendering();
       const Mask judged = judged_pixels(puppet, posed_vertices(puppet, pose), fitted, reference, frame.mask);
       dense.bare_pairs = bare_pixel_pairs(puppet, fitted, frame.mask, options.bare, &judged);
     }
