@@ -8860,6 +8860,15 @@ struct BarePixelOptions {
   bool skip_beside_rigid_layers = true;
 };
 
+/// Whether E_bare can pull any layer of the puppet: with
+/// bendable_layers_only, only a puppet with a layer of several handles.
+inline bool bare_pixels_can_pull(const Puppet& puppet, const BarePixelOptions& options = {}) {
+  if (!options.bendable_layers_only) return true;
+  for (const Layer& l : puppet.layers)
+    if (l.handle_count() > 1) return true;
+  return false;
+}
+
 /// The pairs of E_bare at a rendered pose, as correspondences: layer, the
 /// reference point under the rendered pixel nearest to a bare pixel, and
 /// the bare pixel. Each has the weight n / N (n pairs, N sampled character
@@ -8880,6 +8889,7 @@ inline std::vector<Correspondence> bare_pixel_pairs(const Puppet& puppet, const 
     throw Error("", "bare_pixel_pairs: the rendering is not the size of the mask");
   if (judged && (judged->width != W || judged->height != H))
     throw Error("", "bare_pixel_pairs: the judged pixels are not the size of the mask");
+  if (!bare_pixels_can_pull(puppet, options)) return {};
   std::vector<std::uint8_t> shown(static_cast<std::size_t>(W) * static_cast<std::size_t>(H), 0);
   for (std::size_t i = 0; i < shown.size(); ++i) {
     const int l = rendered.layer.data[i];
@@ -10283,7 +10293,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
     // E_bare's pairs, from the last fit (bare_pixels.hpp).
     dense.tau_bare = it > 1 ? options.tau_bare : 0.0;
     dense.bare_pairs.clear();
-    if (dense.tau_bare > 0) {
+    if (dense.tau_bare > 0 && bare_pixels_can_pull(puppet, options.bare)) {  // no render for a puppet of rigid layers
       const Rendering& fitted = start_rendering();
       const Mask judged = judged_pixels(puppet, posed_vertices(puppet, pose), fitted, reference, frame.mask);
       dense.bare_pairs = bare_pixel_pairs(puppet, fitted, frame.mask, options.bare, &judged);

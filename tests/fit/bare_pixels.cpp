@@ -96,7 +96,10 @@ TEST_CASE("bare_pixel_pairs: each sampled bare pixel pairs with the nearest rend
     const Puppet rigid = box_puppet(false);
     const Rendering rr = render(rigid, Pose::reference(rigid));
     CHECK(bare_pixel_pairs(rigid, rr, mask, o).empty());
+    CHECK(!bare_pixels_can_pull(rigid, o));
+    CHECK(bare_pixels_can_pull(p, o));
     o.bendable_layers_only = false;
+    CHECK(bare_pixels_can_pull(rigid, o));
     CHECK(bare_pixel_pairs(rigid, rr, mask, o).size() == pairs.size());
   }
   SUBCASE("bad sizes") {

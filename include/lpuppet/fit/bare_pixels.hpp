@@ -40,6 +40,15 @@ struct BarePixelOptions {
   bool skip_beside_rigid_layers = true;
 };
 
+/// Whether E_bare can pull any layer of the puppet: with
+/// bendable_layers_only, only a puppet with a layer of several handles.
+inline bool bare_pixels_can_pull(const Puppet& puppet, const BarePixelOptions& options = {}) {
+  if (!options.bendable_layers_only) return true;
+  for (const Layer& l : puppet.layers)
+    if (l.handle_count() > 1) return true;
+  return false;
+}
+
 /// The pairs of E_bare at a rendered pose, as correspondences: layer, the
 /// reference point under the rendered pixel nearest to a bare pixel, and
 /// the bare pixel. Each has the weight n / N (n pairs, N sampled character
@@ -60,6 +69,7 @@ inline std::vector<Correspondence> bare_pixel_pairs(const Puppet& puppet, const 
     throw Error("", "bare_pixel_pairs: the rendering is not the size of the mask");
   if (judged && (judged->width != W || judged->height != H))
     throw Error("", "bare_pixel_pairs: the judged pixels are not the size of the mask");
+  if (!bare_pixels_can_pull(puppet, options)) return {};
   std::vector<std::uint8_t> shown(static_cast<std::size_t>(W) * static_cast<std::size_t>(H), 0);
   for (std::size_t i = 0; i < shown.size(); ++i) {
     const int l = rendered.layer.data[i];

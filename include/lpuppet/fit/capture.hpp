@@ -555,7 +555,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
     // E_bare's pairs, from the last fit (bare_pixels.hpp).
     dense.tau_bare = it > 1 ? options.tau_bare : 0.0;
     dense.bare_pairs.clear();
-    if (dense.tau_bare > 0) {
+    if (dense.tau_bare > 0 && bare_pixels_can_pull(puppet, options.bare)) {  // no render for a puppet of rigid layers
       const Rendering& fitted = start_rendering();
       const Mask judged = judged_pixels(puppet, posed_vertices(puppet, pose), fitted, reference, frame.mask);
       dense.bare_pairs = bare_pixel_pairs(puppet, fitted, frame.mask, options.bare, &judged);
