@@ -18,7 +18,11 @@
 // rigid layers too), session-11 (the defaults before E_bare: tau_bare 0,
 // restart below 0.86), bare-beside-rigid (E_bare also pulls from the bare
 // pixels nearer to a rigid layer than to a bendable one), retry-iterations-N (each retry and restart runs N
-// iterations before the most confident is run on) (default: lpuppet,
+// iterations before the most confident is run on), floor-segmented (the
+// floor's pose, labelled by the graph cut of SPEC §2.3 instead of its render:
+// the label IoU that segmentation reaches at the best pose the model allows;
+// floor-segmented-X: with the pairwise weight X), from-floor (lpuppet started
+// at the floor's pose: a diagnosis of what the energy, not the search, loses) (default: lpuppet,
 // layered-rigid, floor; the single-layer models take ~25 s a frame). Frames: random poses of
 // the generator (limbs uniformly within ±90°, body ±15°, scale 0.9–1.1), each
 // fitted from the previous frame's fit, as `lpuppet fit` does. With the
@@ -27,6 +31,7 @@
 #include <lpuppet/fit/baselines.hpp>
 #include <lpuppet/fit/capture.hpp>
 #include <lpuppet/fit/texture_completion.hpp>
+#include <lpuppet/segment/layers.hpp>
 #include <lpuppet/synth/characters.hpp>
 #include <lpuppet/synth/ground_truth.hpp>
 #include <lpuppet/synth/posing.hpp>
@@ -142,6 +147,7 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
   if (method.rfind("retry-iterations-", 0) == 0) o.retry_iterations = std::atoi(method.c_str() + 17);
   if (method.rfind("tau-bare-", 0) == 0) o.tau_bare = std::atof(method.c_str() + 9);
   if (method.rfind("bare-all-layers-", 0) == 0) o.tau_bare = std::atof(method.c_str() + 16), o.bare.bendable_layers_only = false;
+  if (method.rfind("floor-segmented-", 0) == 0) o.segmentation.w_pair = std::atof(method.c_str() + 16);
   if (method.rfind("restart-", 0) == 0) o.restart_below_confidence = std::atof(method.c_str() + 8);
   Pose previous = Pose::reference(model.puppet);
   for (int i = 0; i < frames; ++i) {
@@ -152,11 +158,16 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
     LabelImage labels;
     int iterations = 0, attempts = 1;
     double confidence = 1;
-    if (method == "floor") {
+    const bool floor_segmented = method.rfind("floor-segmented", 0) == 0;
+    if (method == "floor" || floor_segmented) {
       fitted = floor_fit(model.puppet, previous, f);
-      labels = render(model.puppet, fitted, RenderOptions{f.alpha.width, f.alpha.height}).layer;
+      labels = !floor_segmented ? render(model.puppet, fitted, RenderOptions{f.alpha.width, f.alpha.height}).layer
+                                 : segment_layers(model.puppet, fitted, f.rgb, f.alpha, o.segmentation).labels;
     } else {
-      const CaptureResult r = capture_pose(model.puppet, previous, frame, o);
+      // from-floor (a diagnosis, not a method): the fit starts at the floor's
+      // pose, so that what it loses there is the energy's, not the search's.
+      const Pose start = method == "from-floor" ? floor_fit(model.puppet, previous, f) : previous;
+      const CaptureResult r = capture_pose(model.puppet, start, frame, o);
       complete_texture(model.puppet, r, frame);
       fitted = r.pose;
       iterations = r.iterations;
