@@ -4,7 +4,7 @@
 // process, so that its peak memory is its own (wait4's ru_maxrss).
 //
 //   bench_accuracy [--kinds a,b] [--seeds N] [--frames N] [--methods m1,m2]
-//                  [--out FILE.md] [--threads N]
+//                  [--out FILE.md] [--threads N] [--key-spacing N]
 //
 // Methods: lpuppet, single-layer-3, single-layer-6, layered-rigid, floor,
 // no-corrs, no-color, no-arap, no-joints, one-pass, iterations-N (lpuppet with
@@ -16,7 +16,8 @@
 // started elsewhere, and by colour alone; 0: never), tau-bare-X (lpuppet with
 // E_bare's weight X, 0: off), bare-all-layers-X (E_bare at weight X pulling
 // rigid layers too), session-11 (the defaults before E_bare: tau_bare 0,
-// restart below 0.86), bare-beside-rigid (E_bare also pulls from the bare
+// restart below 0.86), session-12 (the defaults before the first iteration
+// matched the posed start: match_posed_from 2), bare-beside-rigid (E_bare also pulls from the bare
 // pixels nearer to a rigid layer than to a bendable one), retry-iterations-N (each retry and restart runs N
 // iterations before the most confident is run on), floor-segmented (the
 // floor's pose, labelled by the graph cut of SPEC §2.3 instead of its render:
@@ -119,11 +120,16 @@ Pose floor_fit(const Puppet& puppet, const Pose& start, const TruthFrame& f) {
   return register_dense(puppet, start, t, corrs, o);
 }
 
+/// --key-spacing: 1, independent random poses a frame (the default); n > 1,
+/// random key poses every n frames and the frames between interpolated (a
+/// smooth walk, as an animation's frames are drawn).
+int key_spacing = 1;
+
 JobResult run_job(const std::string& method, CharacterKind kind, int seed, int frames, int threads) {
   JobResult out;
   const GeneratedCharacter gc = make_character(kind, static_cast<std::uint64_t>(seed));
   const Puppet puppet = gc.built_puppet();
-  const std::vector<Pose> poses = random_sequence(gc.truth, 1000 + static_cast<std::uint64_t>(seed), frames);
+  const std::vector<Pose> poses = random_sequence(gc.truth, 1000 + static_cast<std::uint64_t>(seed), frames, PoseRanges{}, key_spacing);
   ModelPuppet model = method == "single-layer-3"  ? single_layer_model(puppet, 3)
                       : method == "single-layer-6" ? single_layer_model(puppet, 6)
                       : method == "layered-rigid"  ? layered_rigid_model(puppet)
@@ -142,7 +148,8 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
   if (method.rfind("match-posed-from-", 0) == 0) o.match_posed_from = std::atoi(method.c_str() + 17);
   if (method.rfind("rematch-", 0) == 0) o.rematch_iterations = std::atoi(method.c_str() + 8);
   if (method.rfind("w-pair-", 0) == 0) o.segmentation.w_pair = std::atof(method.c_str() + 7);
-  if (method == "session-11") o.tau_bare = 0, o.restart_below_confidence = 0.86;  // the defaults before E_bare
+  if (method == "session-11") o.tau_bare = 0, o.restart_below_confidence = 0.86, o.match_posed_from = 2;  // the defaults before E_bare
+  if (method == "session-12") o.match_posed_from = 2;  // the first iteration matches the drawing, and no retry does otherwise
   if (method == "bare-beside-rigid") o.bare.skip_beside_rigid_layers = false;
   if (method.rfind("retry-iterations-", 0) == 0) o.retry_iterations = std::atoi(method.c_str() + 17);
   if (method.rfind("tau-bare-", 0) == 0) o.tau_bare = std::atof(method.c_str() + 9);
@@ -293,6 +300,7 @@ int main(int argc, char** argv) {
     else if (a == "--frames") frames = std::atoi(v.c_str());
     else if (a == "--threads") threads = std::atoi(v.c_str());
     else if (a == "--out") out_path = v;
+    else if (a == "--key-spacing") key_spacing = std::max(1, std::atoi(v.c_str()));
     else {
       std::fprintf(stderr, "bench_accuracy: unknown option %s\n", a.c_str());
       return 2;
@@ -342,9 +350,12 @@ int main(int argc, char** argv) {
           std::string s;
           for (const auto& k : methods) s += (s.empty() ? "" : ",") + k;
           return s;
-        }() << " --threads " << threads << "`\n\n"
+        }() << " --threads " << threads << (key_spacing > 1 ? " --key-spacing " + std::to_string(key_spacing) : "") << "`\n\n"
      << seeds << " seeds × " << frames
-     << " frames per kind, 300×400; limbs uniformly within ±90°, body ±15°, scale 0.9–1.1; each frame fitted from "
+     << " frames per kind, 300×400; limbs uniformly within ±90°, body ±15°, scale 0.9–1.1"
+     << (key_spacing > 1 ? " at every " + std::to_string(key_spacing) + "th frame (a key pose), the frames between interpolated"
+                         : "")
+     << "; each frame fitted from "
         "the previous fit. Error: distance in px between where the fit and the generator's (finer, differently "
         "weighted) model put each opaque reference pixel; *visible*: pixels visible in the frame, *all*: hidden ones "
         "too. IoU: per layer with at least 100 true pixels. Peak memory: the largest resident set of one "

@@ -43,6 +43,9 @@ const char* kHelp =
     "                        enclosed pixels of that colour stay character\n"
     "  --masks DIR           a mask per frame, DIR/<frame file name> (alpha, or grey >= 128)\n"
     "  --from previous|reference   where each frame starts (default previous)\n"
+    "  --first-match start|drawing what the first iteration of a frame matches: the\n"
+    "                        puppet posed as the frame starts (default; frames of one\n"
+    "                        animation) or the drawing (unrelated poses)\n"
     "  --model layered|single-layer|layered-rigid   lpuppet, or a baseline (SPEC.md §5)\n"
     "  --grid N              single-layer: handles on an N-cell grid (default 4)\n"
     "  --iterations N        at most N iterations per frame (default 12)\n"
@@ -92,7 +95,7 @@ std::string stem_of(const std::string& path) { return std::filesystem::path(path
 int run_fit(int argc, char** argv) {
   const Args args(argc, argv, 2,
                   {"puppet", "out", "track", "background", "masks", "from", "model", "grid", "iterations", "threads",
-                   "seed", "pair-weight", "bare-weight"},
+                   "seed", "pair-weight", "bare-weight", "first-match"},
                   {"quiet", "no-texture"});
   if (args.help()) {
     std::cout << kHelp;
@@ -103,6 +106,9 @@ int run_fit(int argc, char** argv) {
   if (frames.empty()) throw Error("lpuppet fit", "no frames given (see --help)");
   const std::string from = args.get("from", "previous"), model_name = args.get("model", "layered");
   if (from != "previous" && from != "reference") throw Error("--from", "expects previous or reference, got '" + from + "'");
+  const std::string first_match = args.get("first-match", "start");
+  if (first_match != "start" && first_match != "drawing")
+    throw Error("--first-match", "expects start or drawing, got '" + first_match + "'");
   if (model_name != "layered" && model_name != "single-layer" && model_name != "layered-rigid")
     throw Error("--model", "expects layered, single-layer or layered-rigid, got '" + model_name + "'");
   const bool quiet = args.flag("quiet");
@@ -114,6 +120,7 @@ int run_fit(int argc, char** argv) {
   options.max_iterations = static_cast<int>(args.integer("iterations", 12, 1, 100));
   options.threads = static_cast<int>(args.integer("threads", 1, 1, 256));
   options.tau_bare = args.number("bare-weight", options.tau_bare, 0.0, 1000.0);
+  options.match_posed_from = first_match == "drawing" ? 2 : 1;  // CaptureOptions::match_posed_from
   options.segmentation.w_pair = args.number("pair-weight", options.segmentation.w_pair, 0.0, 1000.0);
   options.matching.match.seed = static_cast<std::uint64_t>(args.integer("seed", 0, 0, 2147483647L));
   const int grid = static_cast<int>(args.integer("grid", 4, 1, 64));

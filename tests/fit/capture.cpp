@@ -270,6 +270,47 @@ TEST_CASE("capture_pose: matching the puppet posed by the last fit (paper §4.1)
   }
 }
 
+TEST_CASE("capture_pose: in the first iteration, the start posed is matched (match_posed_from = 1)") {
+  // A smooth walk (key poses 3 frames apart, the frames between interpolated),
+  // each frame fitted from the true pose of the frame before: the first
+  // iteration's matches against the start posed, against the drawing's.
+  struct Frame {
+    CharacterKind kind;
+    std::uint64_t seed;
+    int index;
+  };
+  for (const Frame& fr : {Frame{CharacterKind::articulated, kSeed, 2}, Frame{CharacterKind::mixed, 1, 1}}) {
+    const GeneratedCharacter& gc = test::character(fr.kind, fr.seed);
+    const Puppet& puppet = test::built(fr.kind, fr.seed);
+    const std::vector<Pose> poses = random_sequence(gc.truth, 1000 + fr.seed, fr.index + 1, PoseRanges{}, 3);
+    const TruthFrame before = render_truth(gc.truth, poses[static_cast<std::size_t>(fr.index - 1)], &puppet);
+    const TruthFrame f = render_truth(gc.truth, poses[static_cast<std::size_t>(fr.index)], &puppet);
+    auto wrong_share = [&](int match_posed_from) {
+      CaptureOptions o;
+      o.max_iterations = 1;
+      o.retry_below_confidence = o.restart_below_confidence = 0;
+      o.match_posed_from = match_posed_from;
+      const CaptureResult r = capture_pose(puppet, before.pose, test::target_of(f), o);
+      double wrong = 0, all = 0;
+      for (const Correspondence& c : r.matches) {
+        const int x = static_cast<int>(std::lround(c.reference.x())), y = static_cast<int>(std::lround(c.reference.y()));
+        if (f.validity(c.layer, x, y) == TruthValidity::absent) continue;
+        const Vec2d truth(f.location[c.layer](x, y, 0), f.location[c.layer](x, y, 1));
+        all += c.weight;
+        if ((truth - c.target).norm() > 5) wrong += c.weight;
+      }
+      REQUIRE(all > 0);
+      return wrong / all;
+    };
+    const double drawing = wrong_share(2), posed = wrong_share(1);
+    MESSAGE(std::string(to_string(fr.kind)) << " seed " << fr.seed << " frame " << fr.index
+                                            << ": wrong matches of the first iteration (by weight) " << drawing
+                                            << " against the drawing, " << posed << " against the start posed");
+    // Measured: 0.063 against 0.045 (articulated), 0.134 against 0.101 (mixed).
+    CHECK(posed < 0.85 * drawing);
+  }
+}
+
 TEST_CASE("capture_pose: confidence is higher for a frame of the puppet's own character than of another") {
   const GeneratedCharacter& gc = test::character(CharacterKind::articulated, kSeed);
   const Puppet& puppet = test::built(CharacterKind::articulated, kSeed);
@@ -361,10 +402,18 @@ TEST_CASE("capture_pose: a fit below restart_below_confidence is tried again, fr
                                                << from_reference.confidence << " (" << from_reference.attempts
                                                << " attempts)");
   CHECK(plain.attempts == 1);
-  CHECK(restarted.attempts == 4);  // no fit reaches 1.01: plain squares and colour alone from the start, the reference
+  // No fit reaches 1.01: from the start with the drawing's matches first (the
+  // first fit matched the start posed), plain squares and colour alone, the reference.
+  CHECK(restarted.attempts == 5);
   CHECK(restarted.confidence >= plain.confidence);
   CHECK(plain_from_reference.attempts == 1);
-  CHECK(from_reference.attempts == 3);  // from the reference: plain squares and colour alone, not the reference again
+  // From the reference: plain squares and colour alone, neither the reference
+  // again nor its drawing (the posed reference is the drawing).
+  CHECK(from_reference.attempts == 3);
+  // With the drawing in the first iteration already, no fit tries it again.
+  o.restart_below_confidence = 1.01;
+  o.match_posed_from = 2;
+  CHECK(capture_pose(puppet, poses[0], test::target_of(f), o).attempts == 4);
   CHECK(from_reference.confidence >= plain_from_reference.confidence);
 }
 

@@ -83,20 +83,20 @@ struct CaptureOptions {
   SoftMaskOptions soft_masks;
   /// Paper §4.1: "we treat the resulting deformed puppet f_0 = P(Θ_0) as an
   /// image": from this iteration on, the sparse step matches the frame
-  /// against the puppet rendered at the current pose (the last fit), and each
-  /// keypoint found on that rendering becomes the reference point under it
-  /// (the inverse map); before it, against the reference drawing. 0: the
-  /// reference drawing in every iteration. [choice] Not from the first: a
-  /// start that is the fit of another pose is no nearer the frame than the
-  /// drawing, and its errors are matched too (bench_accuracy, from the first:
-  /// mixed 1.12 → 2.10 px, articulated 0.59 → 0.81). From the second, once a
-  /// fit is near, the descriptors of the posed puppet and the frame agree and
-  /// the vote's similarity transforms are near the identity: on the
-  /// benchmark's frames the wrong matches of the second iteration drop from
-  /// 14–17 % to 3–9 % of the weight (tests/fit/capture.cpp), and (with
-  /// rematch_iterations = 6) mixed 1.12 → 1.01 px, deformable 5.19 → 4.61,
-  /// occlusion 0.42 → 0.38, the others the same.
-  int match_posed_from = 2;
+  /// against the puppet rendered at the current pose (the start, then the
+  /// last fit), and each keypoint found on that rendering becomes the
+  /// reference point under it (the inverse map); before it, against the
+  /// reference drawing. 0: the reference drawing in every iteration. From the
+  /// second iteration, once a fit is near, the descriptors of the posed
+  /// puppet and the frame agree and the vote's similarity transforms are near
+  /// the identity: the wrong matches of the second iteration drop from 14–17 %
+  /// to 3–9 % of the weight (tests/fit/capture.cpp). [choice] From the first
+  /// too (1): the previous frame's fit is matched, which on an animation's
+  /// frames is near the next; where it is not (the fit of an unrelated pose,
+  /// whose errors are matched too), capture_pose's retries and restarts try
+  /// the drawing's matches first. Measured against 2 (bench_accuracy): see
+  /// README, session 13.
+  int match_posed_from = 1;
   /// Correspondences whose confidence ω(q, corr q)/max ω is below this are dropped [choice].
   double min_match_confidence = 0.05;
   /// [choice] Sparse correspondences and soft masks are computed again in each
@@ -413,7 +413,10 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 /// with plain squares, then from the reference pose (if it started
 /// elsewhere), then from `start` by colour alone, until one reaches
 /// restart_below_confidence. ("By colour alone": without the sparse
-/// matches; E_bare stays, CaptureOptions::tau_bare.)
+/// matches; E_bare stays, CaptureOptions::tau_bare.) Both ladders start,
+/// when the first fit matched the puppet posed at `start` in its first
+/// iteration (match_posed_from = 1) and `start` is not the reference pose,
+/// with the fit from `start` that matches the drawing there instead.
 /// @param puppet    a built puppet
 /// @param start     the starting pose Θ_0 (the reference, or the fit of the frame this one follows)
 /// @param frame     the target: RGB and the character mask (any size)
@@ -435,6 +438,13 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
   CaptureOptions colour_alone = options;
   colour_alone.use_correspondences = false;
   const bool colour_retry = options.retry_without_correspondences && options.use_correspondences;
+  // A fit that matched the posed start in its first iteration is tried first
+  // with the drawing's matches there: a start far from the frame (the fit of
+  // an unrelated pose) has its errors matched too.
+  CaptureOptions drawing_first = options;
+  drawing_first.match_posed_from = 2;
+  const bool drawing_retry = !at_reference && options.match_posed_from == 1 && options.use_correspondences;
+  if (drawing_retry) tries.emplace_back(start, drawing_first);
   if (restart) {
     if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);
     if (!at_reference) tries.emplace_back(reference, options);
