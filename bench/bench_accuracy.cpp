@@ -25,8 +25,9 @@
 // floor-segmented-X: with the pairwise weight X), from-floor (lpuppet started
 // at the floor's pose: a diagnosis of what the energy, not the search, loses) (default: lpuppet,
 // layered-rigid, floor; the single-layer models take ~25 s a frame). Frames: random poses of
-// the generator (limbs uniformly within ±90°, body ±15°, scale 0.9–1.1), each
-// fitted from the previous frame's fit, as `lpuppet fit` does. With the
+// the generator (limbs uniformly within ±90°, body ±15°, scale 0.9–1.1; with
+// --key-spacing N such poses every N frames and the frames between
+// interpolated), each fitted from the previous frame's fit, as `lpuppet fit` does. With the
 // environment variable BENCH_VERBOSE set, every frame's error, iterations,
 // attempts, confidence and seconds go to stderr.
 #include <lpuppet/fit/baselines.hpp>

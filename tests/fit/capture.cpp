@@ -402,18 +402,10 @@ TEST_CASE("capture_pose: a fit below restart_below_confidence is tried again, fr
                                                << from_reference.confidence << " (" << from_reference.attempts
                                                << " attempts)");
   CHECK(plain.attempts == 1);
-  // No fit reaches 1.01: from the start with the drawing's matches first (the
-  // first fit matched the start posed), plain squares and colour alone, the reference.
-  CHECK(restarted.attempts == 5);
+  CHECK(restarted.attempts == 4);  // no fit reaches 1.01: plain squares and colour alone from the start, the reference
   CHECK(restarted.confidence >= plain.confidence);
   CHECK(plain_from_reference.attempts == 1);
-  // From the reference: plain squares and colour alone, neither the reference
-  // again nor its drawing (the posed reference is the drawing).
-  CHECK(from_reference.attempts == 3);
-  // With the drawing in the first iteration already, no fit tries it again.
-  o.restart_below_confidence = 1.01;
-  o.match_posed_from = 2;
-  CHECK(capture_pose(puppet, poses[0], test::target_of(f), o).attempts == 4);
+  CHECK(from_reference.attempts == 3);  // from the reference: plain squares and colour alone, not the reference again
   CHECK(from_reference.confidence >= plain_from_reference.confidence);
 }
 

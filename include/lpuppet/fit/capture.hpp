@@ -92,10 +92,14 @@ struct CaptureOptions {
   /// the identity: the wrong matches of the second iteration drop from 14–17 %
   /// to 3–9 % of the weight (tests/fit/capture.cpp). [choice] From the first
   /// too (1): the previous frame's fit is matched, which on an animation's
-  /// frames is near the next; where it is not (the fit of an unrelated pose,
-  /// whose errors are matched too), capture_pose's retries and restarts try
-  /// the drawing's matches first. Measured against 2 (bench_accuracy): see
-  /// README, session 13.
+  /// frames is near the next (in the first iteration too: tests/fit/capture.cpp).
+  /// Where the start is the fit of an unrelated pose its errors are matched
+  /// too, and a retry or restart from the reference pose matches the drawing
+  /// (the reference posed). Measured against 2 (bench_accuracy, README
+  /// session 13): on a smooth walk deformable 1.57 → 1.13 px, mixed 0.77 →
+  /// 0.56; on independent poses articulated 0.59 → 0.49, low-texture 1.94 →
+  /// 1.48, deformable 2.23 → 2.45. The figures of rematch_iterations below
+  /// were measured at 2.
   int match_posed_from = 1;
   /// Correspondences whose confidence ω(q, corr q)/max ω is below this are dropped [choice].
   double min_match_confidence = 0.05;
@@ -413,10 +417,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 /// with plain squares, then from the reference pose (if it started
 /// elsewhere), then from `start` by colour alone, until one reaches
 /// restart_below_confidence. ("By colour alone": without the sparse
-/// matches; E_bare stays, CaptureOptions::tau_bare.) Both ladders start,
-/// when the first fit matched the puppet posed at `start` in its first
-/// iteration (match_posed_from = 1) and `start` is not the reference pose,
-/// with the fit from `start` that matches the drawing there instead.
+/// matches; E_bare stays, CaptureOptions::tau_bare.)
 /// @param puppet    a built puppet
 /// @param start     the starting pose Θ_0 (the reference, or the fit of the frame this one follows)
 /// @param frame     the target: RGB and the character mask (any size)
@@ -438,13 +439,6 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
   CaptureOptions colour_alone = options;
   colour_alone.use_correspondences = false;
   const bool colour_retry = options.retry_without_correspondences && options.use_correspondences;
-  // A fit that matched the posed start in its first iteration is tried first
-  // with the drawing's matches there: a start far from the frame (the fit of
-  // an unrelated pose) has its errors matched too.
-  CaptureOptions drawing_first = options;
-  drawing_first.match_posed_from = 2;
-  const bool drawing_retry = !at_reference && options.match_posed_from == 1 && options.use_correspondences;
-  if (drawing_retry) tries.emplace_back(start, drawing_first);
   if (restart) {
     if (options.correspondence_loss_px > 0) tries.emplace_back(start, plain);
     if (!at_reference) tries.emplace_back(reference, options);
