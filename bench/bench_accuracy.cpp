@@ -150,7 +150,7 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
   if (method.rfind("rematch-", 0) == 0) o.rematch_iterations = std::atoi(method.c_str() + 8);
   if (method.rfind("w-pair-", 0) == 0) o.segmentation.w_pair = std::atof(method.c_str() + 7);
   if (method == "session-11") o.tau_bare = 0, o.restart_below_confidence = 0.86, o.match_posed_from = 2;  // the defaults before E_bare
-  if (method == "session-12") o.match_posed_from = 2;  // the first iteration matches the drawing, and no retry does otherwise
+  if (method == "session-12") o.match_posed_from = 2;  // the first iteration matches the drawing
   if (method == "bare-beside-rigid") o.bare.skip_beside_rigid_layers = false;
   if (method.rfind("retry-iterations-", 0) == 0) o.retry_iterations = std::atoi(method.c_str() + 17);
   if (method.rfind("tau-bare-", 0) == 0) o.tau_bare = std::atof(method.c_str() + 9);

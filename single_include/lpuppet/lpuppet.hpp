@@ -9835,7 +9835,7 @@ struct CaptureOptions {
   /// too, and a retry or restart from the reference pose matches the drawing
   /// (the reference posed). Measured against 2 (bench_accuracy, README
   /// session 13): on a smooth walk deformable 1.57 → 1.13 px, mixed 0.77 →
-  /// 0.56; on independent poses articulated 0.59 → 0.49, low-texture 1.94 →
+  /// 0.53; on independent poses articulated 0.59 → 0.49, low-texture 1.94 →
   /// 1.48, deformable 2.23 → 2.45. The figures of rematch_iterations below
   /// were measured at 2.
   int match_posed_from = 1;

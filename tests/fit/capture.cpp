@@ -49,6 +49,29 @@ Pose mild_pose(const Puppet& truth, std::uint64_t seed) {
   return random_pose(truth, rng, mild());
 }
 
+/// The weight share of a fit's matches more than 5 px from where the truth
+/// puts their reference point: capture_pose from `start` for
+/// `iterations` iterations (matching in each, no retries).
+double wrong_match_share(const Puppet& puppet, const Pose& start, const TruthFrame& f, int match_posed_from,
+                         int iterations) {
+  CaptureOptions o;
+  o.max_iterations = iterations;
+  o.rematch_until_px = 0;  // every iteration matches again
+  o.retry_below_confidence = o.restart_below_confidence = 0;
+  o.match_posed_from = match_posed_from;
+  const CaptureResult r = capture_pose(puppet, start, test::target_of(f), o);
+  double wrong = 0, all = 0;
+  for (const Correspondence& c : r.matches) {
+    const int x = static_cast<int>(std::lround(c.reference.x())), y = static_cast<int>(std::lround(c.reference.y()));
+    if (f.validity(c.layer, x, y) == TruthValidity::absent) continue;
+    const Vec2d truth(f.location[c.layer](x, y, 0), f.location[c.layer](x, y, 1));
+    all += c.weight;
+    if ((truth - c.target).norm() > 5) wrong += c.weight;
+  }
+  REQUIRE(all > 0);
+  return wrong / all;
+}
+
 }  // namespace
 
 // The end-to-end aim of issue 6: mean error <= 1.5 px on a generated
@@ -244,26 +267,9 @@ TEST_CASE("capture_pose: matching the puppet posed by the last fit (paper §4.1)
     const std::vector<Pose> poses = random_sequence(gc.truth, 1000 + fr.seed, fr.index + 1);
     const TruthFrame before = render_truth(gc.truth, poses[static_cast<std::size_t>(fr.index - 1)], &puppet);
     const TruthFrame f = render_truth(gc.truth, poses[static_cast<std::size_t>(fr.index)], &puppet);
-    // The weight share of the matches more than 5 px from where the truth puts their reference point.
-    auto wrong_share = [&](int match_posed_from) {
-      CaptureOptions o;
-      o.max_iterations = 2;
-      o.rematch_until_px = 0;  // the second iteration matches again
-      o.retry_below_confidence = o.restart_below_confidence = 0;
-      o.match_posed_from = match_posed_from;
-      const CaptureResult r = capture_pose(puppet, before.pose, test::target_of(f), o);
-      double wrong = 0, all = 0;
-      for (const Correspondence& c : r.matches) {
-        const int x = static_cast<int>(std::lround(c.reference.x())), y = static_cast<int>(std::lround(c.reference.y()));
-        if (f.validity(c.layer, x, y) == TruthValidity::absent) continue;
-        const Vec2d truth(f.location[c.layer](x, y, 0), f.location[c.layer](x, y, 1));
-        all += c.weight;
-        if ((truth - c.target).norm() > 5) wrong += c.weight;
-      }
-      REQUIRE(all > 0);
-      return wrong / all;
-    };
-    const double drawing = wrong_share(0), posed = wrong_share(2);
+    // The second iteration's matches (the first one's fit posed, or the drawing in both).
+    const double drawing = wrong_match_share(puppet, before.pose, f, 0, 2),
+                 posed = wrong_match_share(puppet, before.pose, f, 2, 2);
     MESSAGE(std::string(to_string(fr.kind)) << " seed " << fr.seed << " frame " << fr.index << ": wrong matches (by weight) "
                                << drawing << " against the drawing, " << posed << " against the posed puppet");
     CHECK(posed < 0.6 * drawing);
@@ -285,24 +291,8 @@ TEST_CASE("capture_pose: in the first iteration, the start posed is matched (mat
     const std::vector<Pose> poses = random_sequence(gc.truth, 1000 + fr.seed, fr.index + 1, PoseRanges{}, 3);
     const TruthFrame before = render_truth(gc.truth, poses[static_cast<std::size_t>(fr.index - 1)], &puppet);
     const TruthFrame f = render_truth(gc.truth, poses[static_cast<std::size_t>(fr.index)], &puppet);
-    auto wrong_share = [&](int match_posed_from) {
-      CaptureOptions o;
-      o.max_iterations = 1;
-      o.retry_below_confidence = o.restart_below_confidence = 0;
-      o.match_posed_from = match_posed_from;
-      const CaptureResult r = capture_pose(puppet, before.pose, test::target_of(f), o);
-      double wrong = 0, all = 0;
-      for (const Correspondence& c : r.matches) {
-        const int x = static_cast<int>(std::lround(c.reference.x())), y = static_cast<int>(std::lround(c.reference.y()));
-        if (f.validity(c.layer, x, y) == TruthValidity::absent) continue;
-        const Vec2d truth(f.location[c.layer](x, y, 0), f.location[c.layer](x, y, 1));
-        all += c.weight;
-        if ((truth - c.target).norm() > 5) wrong += c.weight;
-      }
-      REQUIRE(all > 0);
-      return wrong / all;
-    };
-    const double drawing = wrong_share(2), posed = wrong_share(1);
+    const double drawing = wrong_match_share(puppet, before.pose, f, 2, 1),
+                 posed = wrong_match_share(puppet, before.pose, f, 1, 1);
     MESSAGE(std::string(to_string(fr.kind)) << " seed " << fr.seed << " frame " << fr.index
                                             << ": wrong matches of the first iteration (by weight) " << drawing
                                             << " against the drawing, " << posed << " against the start posed");
