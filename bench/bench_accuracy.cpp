@@ -157,6 +157,7 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
   if (method.rfind("bare-all-layers-", 0) == 0) o.tau_bare = std::atof(method.c_str() + 16), o.bare.bendable_layers_only = false;
   if (method.rfind("floor-segmented-", 0) == 0) o.segmentation.w_pair = std::atof(method.c_str() + 16);
   if (method.rfind("restart-", 0) == 0) o.restart_below_confidence = std::atof(method.c_str() + 8);
+  const bool floor_segmented = method.rfind("floor-segmented", 0) == 0;
   Pose previous = Pose::reference(model.puppet);
   for (int i = 0; i < frames; ++i) {
     const TruthFrame f = render_truth(gc.truth, poses[static_cast<std::size_t>(i)], &puppet);
@@ -166,7 +167,6 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
     LabelImage labels;
     int iterations = 0, attempts = 1;
     double confidence = 1;
-    const bool floor_segmented = method.rfind("floor-segmented", 0) == 0;
     if (method == "floor" || floor_segmented) {
       fitted = floor_fit(model.puppet, previous, f);
       labels = !floor_segmented ? render(model.puppet, fitted, RenderOptions{f.alpha.width, f.alpha.height}).layer
