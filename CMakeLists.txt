@@ -1,5 +1,8 @@
 cmake_minimum_required(VERSION 3.16)
-project(lpuppet VERSION 0.1.0 LANGUAGES CXX
+file(STRINGS "${CMAKE_CURRENT_SOURCE_DIR}/include/lpuppet/version.hpp" lpuppet_version_line
+     REGEX "^#define LPUPPET_VERSION \"[0-9.]+\"$")
+string(REGEX MATCH "[0-9]+\\.[0-9]+\\.[0-9]+" lpuppet_version "${lpuppet_version_line}")
+project(lpuppet VERSION ${lpuppet_version} LANGUAGES CXX
         DESCRIPTION "Pose capture of hand-drawn cartoon characters with layered puppets")
 
 option(LPUPPET_BUILD_TESTS "Build the doctest suite" ${PROJECT_IS_TOP_LEVEL})

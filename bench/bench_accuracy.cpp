@@ -1,4 +1,4 @@
-// The accuracy benchmark (issue 6): lpuppet against the baselines of SPEC §5,
+// The accuracy benchmark: lpuppet against the baselines of docs/method.md §11,
 // the ablations of the paper's Figure 8 and the model's floor, on generated
 // characters with ground truth. Every (method, kind, seed) runs in a child
 // process, so that its peak memory is its own (wait4's ru_maxrss).
@@ -12,18 +12,19 @@
 // texture completion of its tree ancestors only, SequenceOptions::texture_sharing), single-layer-3, single-layer-6, layered-rigid, floor,
 // no-corrs, no-color, no-arap, no-joints, one-pass, iterations-N (lpuppet with
 // at most N iterations a frame), w-pair-X (lpuppet with the pairwise weight of
-// Eq. 13 set to X instead of SPEC §2.3's 7), match-posed-from-N (the sparse
+// Eq. 13 set to X instead of docs/method.md §6's 7), match-posed-from-N (the sparse
 // step matches the puppet posed by the last fit from iteration N on, 0: the
 // reference drawing always), restart-X (a confident fit whose confidence is
 // below X is tried again: with plain squares, from the reference pose when it
 // started elsewhere, and by colour alone; 0: never), tau-bare-X (lpuppet with
 // E_bare's weight X, 0: off), bare-all-layers-X (E_bare at weight X pulling
-// rigid layers too), session-11 (the defaults before E_bare: tau_bare 0,
-// restart below 0.86), session-12 (the defaults before the first iteration
-// matched the posed start: match_posed_from 2), bare-beside-rigid (E_bare also pulls from the bare
+// rigid layers too), without-bare-pull (no E_bare, tau_bare 0; the restart
+// below 0.86; the first iteration matches the drawing, match_posed_from 2),
+// first-match-drawing (the first iteration matches the reference drawing, not
+// the start posed: match_posed_from 2), bare-beside-rigid (E_bare also pulls from the bare
 // pixels nearer to a rigid layer than to a bendable one), retry-iterations-N (each retry and restart runs N
 // iterations before the most confident is run on), floor-segmented (the
-// floor's pose, labelled by the graph cut of SPEC §2.3 instead of its render:
+// floor's pose, labelled by the graph cut of docs/method.md §6 instead of its render:
 // the label IoU that segmentation reaches at the best pose the model allows;
 // floor-segmented-X: with the pairwise weight X), from-floor (lpuppet started
 // at the floor's pose: a diagnosis of what the energy, not the search, loses) (default: lpuppet,
@@ -166,8 +167,8 @@ JobResult run_job(const std::string& method, CharacterKind kind, int seed, int f
   if (method.rfind("match-posed-from-", 0) == 0) o.match_posed_from = std::atoi(method.c_str() + 17);
   if (method.rfind("rematch-", 0) == 0) o.rematch_iterations = std::atoi(method.c_str() + 8);
   if (method.rfind("w-pair-", 0) == 0) o.segmentation.w_pair = std::atof(method.c_str() + 7);
-  if (method == "session-11") o.tau_bare = 0, o.restart_below_confidence = 0.86, o.match_posed_from = 2;  // the defaults before E_bare
-  if (method == "session-12") o.match_posed_from = 2;  // the first iteration matches the drawing
+  if (method == "without-bare-pull") o.tau_bare = 0, o.restart_below_confidence = 0.86, o.match_posed_from = 2;  // no E_bare, the restart below 0.86, the first iteration matching the drawing
+  if (method == "first-match-drawing") o.match_posed_from = 2;  // the first iteration matches the drawing
   if (method == "bare-beside-rigid") o.bare.skip_beside_rigid_layers = false;
   if (method.rfind("retry-iterations-", 0) == 0) o.retry_iterations = std::atoi(method.c_str() + 17);
   if (method.rfind("tau-bare-", 0) == 0) o.tau_bare = std::atof(method.c_str() + 9);
@@ -459,7 +460,7 @@ int main(int argc, char** argv) {
   bool any_cycle = false;
   for (const auto& [key, r] : results) any_cycle = any_cycle || r.cycle[1] > 0;
   if (any_cycle) {
-    md << "\nCycle consistency (SPEC §3): the share of the first iteration's matches within 3 px of the truth, "
+    md << "\nCycle consistency (docs/method.md §8): the share of the first iteration's matches within 3 px of the truth, "
           "as voted and made cycle consistent, and the seconds it took against the whole job's.\n\n"
        << "| kind | method | voted | cycle consistent | matches | cycle s | job s |\n|---|---|---:|---:|---:|---:|---:|\n";
     for (const std::string& kn : kinds)

@@ -1,4 +1,4 @@
-// The sparse-correspondence stage (SPEC §2.1), three benchmarks, Markdown output:
+// The sparse-correspondence stage (docs/method.md §5), three benchmarks, Markdown output:
 //  1. descriptor matching, 2,000 × 2,000 keypoints (real 298-dim descriptors
 //     of generated characters, and clustered Gaussian data): the KD-tree path
 //     against the fastest exact brute force (all distances from one Eigen
@@ -378,7 +378,7 @@ int main(int argc, char** argv) {
   mallopt(M_TRIM_THRESHOLD, 512 << 20);
 #endif
   cv::setNumThreads(1);
-  std::printf("# bench_match: sparse correspondence (SPEC §2.1)\n\n");
+  std::printf("# bench_match: sparse correspondence (docs/method.md §5)\n\n");
   bench_matching(quick);
   bench_sparse_step(quick);
   bench_precision(quick);

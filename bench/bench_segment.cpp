@@ -1,4 +1,4 @@
-// Hard segmentation (SPEC §2.3): our Boykov–Kolmogorov max-flow (MaxFlow on
+// Hard segmentation (docs/method.md §6): our Boykov–Kolmogorov max-flow (MaxFlow on
 // the general graph, GridMaxFlow with the grid's structure implied) against
 // OpenCV's cv::detail::GCGraph on an identical image graph (300 x 400, all
 // pixel pairs within 3 px), and α-expansion for 8 labels on a 300 x 400 frame,
@@ -81,7 +81,7 @@ Frame make_frame(int regions, std::uint32_t seed) {
 }
 
 // Pairwise terms for all pixel pairs within `radius` px (each pair once),
-// weighted as SPEC §2.3 (without the contour factor):
+// weighted as docs/method.md §6 (without the contour factor):
 // w_pair exp(-|Δc|² / σ_c²) exp(-|p - q|² / σ_e²).
 std::vector<PairwiseTerm> neighbourhood(const Frame& f, double radius, double w_pair, double sigma_c, double sigma_e) {
   std::vector<std::pair<int, int>> offsets;

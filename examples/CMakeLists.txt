@@ -52,3 +52,12 @@ if(LPUPPET_BUILD_TESTS)
                    -P ${PROJECT_SOURCE_DIR}/tests/cli/apps.cmake)
   set_tests_properties(cli_apps PROPERTIES LABELS integration)
 endif()
+
+# Usage errors, frames that cannot be fitted and output folders that must not
+# be touched (tests/cli/safety.cmake).
+if(LPUPPET_BUILD_TESTS)
+  add_test(NAME cli_safety
+           COMMAND ${CMAKE_COMMAND} -DLPUPPET=$<TARGET_FILE:lpuppet_cli> -DWORK=${CMAKE_CURRENT_BINARY_DIR}/cli_safety
+                   -P ${PROJECT_SOURCE_DIR}/tests/cli/safety.cmake)
+  set_tests_properties(cli_safety PROPERTIES LABELS integration)
+endif()

@@ -1,4 +1,4 @@
-// draw_matches: the sparse correspondences (SPEC §2.1) between two drawings
+// draw_matches: the sparse correspondences (docs/method.md §5) between two drawings
 // of a character, drawn side by side for a person to look at, with a line
 // per match coloured by its confidence (as the paper's Figure 7): red for
 // the least confident, through yellow, to green for the most.
@@ -30,7 +30,7 @@ const char* kUsage =
     "  REF, TARGET  RGBA images; alpha marks the character\n"
     "  OUT          the two images side by side with the matches (PNG)\n"
     "  --min-confidence C  draw matches with confidence >= C (default 0.05)\n"
-    "  --paper      SPEC's literal voting (MatchOptions::paper()) instead of the defaults\n"
+    "  --paper      the paper's literal voting (MatchOptions::paper()) instead of the defaults\n"
     "  --seed N     seed of the voting (default 0)\n";
 
 /// The image composited over white, 8-bit RGB.

@@ -1,13 +1,13 @@
 // segment_frame PUPPET_DIR POSES.json FRAME.png OUT.png
 //
-// The hard layer segmentation of one frame (SPEC §2.3) from a puppet
+// The hard layer segmentation of one frame (docs/method.md §6) from a puppet
 // registered at a known pose: OUT.png holds the frame (over white) with the
 // colour-coded labels beside it, one colour per layer (white: background).
 // The pose is the frame of POSES.json whose "image" is FRAME.png's file name
 // (or the only frame there is). The character mask is the frame's alpha; a
 // frame without alpha is taken to be on the colour of its border: every pixel
 // within 12/255 (per channel) of it and connected to the border is background
-// (SPEC §2). Prints a legend (layer, colour, pixels) and the time taken.
+// (docs/method.md §7). Prints a legend (layer, colour, pixels) and the time taken.
 #include <lpuppet/core/error.hpp>
 #include <lpuppet/io/image_io.hpp>
 #include <lpuppet/io/pose_io.hpp>

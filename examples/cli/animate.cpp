@@ -1,5 +1,5 @@
 // lpuppet animate --puppet DIR --poses POSES.json --out OUT: in-betweens
-// through key poses, as images, a video, a GIF and a contact sheet (SPEC §4).
+// through key poses, as images, a video, a GIF and a contact sheet (docs/method.md §9).
 #include <lpuppet/apps/animate.hpp>
 #include <lpuppet/io/pose_io.hpp>
 #include <lpuppet/io/puppet_io.hpp>
@@ -19,7 +19,7 @@ namespace {
 const std::string kHelp = std::string(
     "usage: lpuppet animate --puppet DIR --poses POSES.json --out OUT [options]\n"
     "\n"
-    "Animates the puppet through key poses (SPEC.md §4, the paper's Figure 15): the\n"
+    "Animates the puppet through key poses (docs/method.md §9, the paper's Figure 15): the\n"
     "keys are the frames of POSES.json in their order (the poses.json of lpuppet fit,\n"
     "keeping the frames you want as keys, or one written by hand), and between each\n"
     "pair of keys it renders in-between poses.\n"
@@ -38,12 +38,10 @@ int run_animate(int argc, char** argv) {
     std::cout << kHelp;
     return 0;
   }
-  if (!args.positional().empty()) throw Error(args.positional().front(), "unexpected argument (see --help)");
+  if (!args.positional().empty()) throw UsageError(args.positional().front(), "unexpected argument (see --help)");
   const std::string dir = args.required("puppet"), poses_file = args.required("poses"), out = args.required("out");
   const AnimationSettings settings = animation_settings(args);
-  namespace fs = std::filesystem;
-  std::error_code ec;
-  if (fs::equivalent(out, dir, ec)) throw Error(out, "the output folder must not be the puppet folder");
+  check_output_apart(out, {{dir, "the puppet folder"}});
 
   const Puppet puppet = load_puppet(dir);
   const std::vector<PoseFrame> keys = read_poses(poses_file, puppet);
@@ -57,7 +55,7 @@ int run_animate(int argc, char** argv) {
   const std::vector<KeyTiming> timing = animation_timing(settings, images);
   const std::vector<AnimationFrame> frames = inbetween_frames(puppet, key_poses, timing, settings.inbetweens);
   const std::vector<std::string> names = animation_names(images, frames, poses_file);
-  write_animation(out, puppet, keys, frames, names, settings);
+  write_animation(out, puppet, keys, frames, names, settings, "lpuppet animate");
   return 0;
 }
 

@@ -1,5 +1,5 @@
 #pragma once
-// What lpuppet animate and lpuppet retarget write (SPEC.md §4): every frame of
+// What lpuppet animate and lpuppet retarget write (docs/method.md §9): every frame of
 // an animation through key poses as the RGBA image lpuppet render writes, the
 // poses of all frames, a video, an animated GIF and a contact sheet, into an
 // output folder written whole or not at all.
@@ -74,7 +74,7 @@ inline AnimationSettings animation_settings(const Args& args) {
   try {
     s.inbetweens.curve = parse_curve(args.get("curve", "linear"));
   } catch (const Error& e) {
-    throw Error("--curve", e.problem());
+    throw UsageError("--curve", e.problem());
   }
   s.timing_file = args.get("timing");
   s.fps = args.number("fps", 12, 0.1, 240);
@@ -144,12 +144,13 @@ inline ImageF thumbnail_of(const Rendering& r, double scale) {
 /// Renders and writes every frame (see the file comment) into OUT.
 /// @param keys   the key frames as read (image names and confidences)
 /// @param frames inbetween_frames of their poses
+/// @param kind   the command, "lpuppet animate": an earlier output of another is not replaced
 inline void write_animation(const std::string& out, const Puppet& puppet, const std::vector<PoseFrame>& keys,
                             const std::vector<AnimationFrame>& frames, const std::vector<std::string>& names,
-                            const AnimationSettings& s) {
+                            const AnimationSettings& s, const std::string& kind) {
   namespace fs = std::filesystem;
   const int W = s.size.width > 0 ? s.size.width : puppet.width, H = s.size.height > 0 ? s.size.height : puppet.height;
-  OutputFolder folder(out, "animation.gif");
+  OutputFolder folder(out, kind);
   const std::string dir = folder.path();
   VideoWriterOptions vo;
   vo.fps = s.fps;
@@ -202,8 +203,8 @@ inline void write_animation(const std::string& out, const Puppet& puppet, const 
   folder.commit();
   if (!s.quiet) {
     const int key_count = static_cast<int>(keys.size());
-    std::printf("%s: %d key%s, %d in-between%s, %d frames shown (%.2f s at %g fps): %s (%s), animation.gif, sheet.png\n",
-                out.c_str(), key_count, key_count == 1 ? "" : "s", n - key_count, n - key_count == 1 ? "" : "s", shown,
+    std::printf("%s: %d key%s, %d in-between%s, %s shown (%.2f s at %g fps): %s (%s), animation.gif, sheet.png\n",
+                out.c_str(), key_count, key_count == 1 ? "" : "s", n - key_count, n - key_count == 1 ? "" : "s", count_of(shown, "frame").c_str(),
                 shown / s.fps, s.fps, video_name.c_str(), codec.c_str());
   }
 }

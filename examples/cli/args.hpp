@@ -13,6 +13,11 @@
 
 namespace lpuppet::cli {
 
+/// "1 frame", "2 frames": a count with its noun.
+inline std::string count_of(long n, const std::string& noun) {
+  return std::to_string(n) + " " + noun + (n == 1 ? "" : "s");
+}
+
 /// A number as short as it prints (7, 0.5, 1000), for messages.
 inline std::string shortest(double v) {
   std::ostringstream o;
@@ -20,18 +25,36 @@ inline std::string shortest(double v) {
   return o.str();
 }
 
+/// A mistake in the command line itself (an unknown, repeated or malformed
+/// option, a missing argument): the tool exits with status 2, as for usage.
+class UsageError : public Error {
+ public:
+  using Error::Error;
+};
+
 class Args {
  public:
   /// @param valued    options that take a value (without the leading --)
   /// @param switches  options that take none
   Args(int argc, char** argv, int first, std::set<std::string> valued, std::set<std::string> switches)
       : valued_(std::move(valued)), switches_(std::move(switches)) {
+    bool options_end = false;
     for (int i = first; i < argc; ++i) {
       const std::string a = argv[i];
+      if (options_end) {
+        positional_.push_back(a);
+        continue;
+      }
+      if (a == "--") {  // what follows is positional, even if it starts with -
+        options_end = true;
+        continue;
+      }
       if (a == "--help" || a == "-h") {
         help_ = true;
         continue;
       }
+      if (a.size() > 1 && a[0] == '-' && a.compare(0, 2, "--") != 0)
+        throw UsageError(a, "unknown option (options are --name; use -- before a file name that starts with -)");
       if (a.size() > 2 && a.compare(0, 2, "--") == 0) {
         std::string name = a.substr(2), value;
         const auto eq = name.find('=');
@@ -40,16 +63,19 @@ class Args {
           value = name.substr(eq + 1);
           name = name.substr(0, eq);
         }
+        if (flags_.count(name) || values_.count(name)) throw UsageError("--" + name, "is given twice");
         if (switches_.count(name) && !inline_value) {
           flags_.insert(name);
+        } else if (switches_.count(name)) {
+          throw UsageError("--" + name, "takes no value");
         } else if (valued_.count(name)) {
           if (!inline_value) {
-            if (i + 1 >= argc) throw Error("--" + name, "needs a value");
+            if (i + 1 >= argc) throw UsageError("--" + name, "needs a value");
             value = argv[++i];
           }
           values_[name] = value;
         } else {
-          throw Error(a, "unknown option (see --help)");
+          throw UsageError(a, "unknown option (see --help)");
         }
       } else {
         positional_.push_back(a);
@@ -64,7 +90,7 @@ class Args {
     return it == values_.end() ? fallback : it->second;
   }
   std::string required(const std::string& n) const {
-    if (!has(n)) throw Error("--" + n, "is required (see --help)");
+    if (!has(n)) throw UsageError("--" + n, "is required (see --help)");
     return get(n);
   }
   long integer(const std::string& n, long fallback, long lo, long hi) const {
@@ -73,7 +99,7 @@ class Args {
     char* end = nullptr;
     const long v = std::strtol(s.c_str(), &end, 10);
     if (s.empty() || *end != '\0' || v < lo || v > hi)
-      throw Error("--" + n, "expects a whole number from " + std::to_string(lo) + " to " + std::to_string(hi) +
+      throw UsageError("--" + n, "expects a whole number from " + std::to_string(lo) + " to " + std::to_string(hi) +
                                 ", got '" + s + "'");
     return v;
   }
@@ -83,11 +109,25 @@ class Args {
     char* end = nullptr;
     const double v = std::strtod(s.c_str(), &end);
     if (s.empty() || *end != '\0' || !(v >= lo && v <= hi))
-      throw Error("--" + n, "expects a number from " + shortest(lo) + " to " + shortest(hi) + ", got '" +
+      throw UsageError("--" + n, "expects a number from " + shortest(lo) + " to " + shortest(hi) + ", got '" +
                                 s + "'");
     return v;
   }
   const std::vector<std::string>& positional() const { return positional_; }
+  /// Refuses positional arguments (for commands that take none).
+  void no_positional() const {
+    if (!positional_.empty()) throw UsageError(positional_.front(), "unexpected argument (see --help)");
+  }
+  /// The value of `n` (or `fallback`), which must be one of `allowed`.
+  std::string choice(const std::string& n, const std::string& fallback, const std::vector<std::string>& allowed) const {
+    const std::string v = get(n, fallback);
+    for (const std::string& a : allowed)
+      if (v == a) return v;
+    std::string list;
+    for (std::size_t i = 0; i < allowed.size(); ++i)
+      list += (i == 0 ? "" : i + 1 == allowed.size() ? " or " : ", ") + allowed[i];
+    throw UsageError("--" + n, "expects " + list + ", got '" + v + "'");
+  }
 
  private:
   std::set<std::string> valued_, switches_, flags_;
@@ -106,10 +146,10 @@ inline std::array<float, 3> parse_colour(const std::string& s) {
     char* end = nullptr;
     const long v = std::strtol(part.c_str(), &end, 10);
     if (k >= 3 || part.empty() || *end != '\0' || v < 0 || v > 255)
-      throw Error("--background", "expects R,G,B with each from 0 to 255, got '" + s + "'");
+      throw UsageError("--background", "expects R,G,B with each from 0 to 255, got '" + s + "'");
     c[static_cast<std::size_t>(k++)] = static_cast<float>(v) / 255.f;
   }
-  if (k != 3) throw Error("--background", "expects R,G,B with each from 0 to 255, got '" + s + "'");
+  if (k != 3) throw UsageError("--background", "expects R,G,B with each from 0 to 255, got '" + s + "'");
   return c;
 }
 

@@ -35,12 +35,12 @@ int run_check(int argc, char** argv) {
     std::cout << kHelp;
     return 0;
   }
-  if (!args.positional().empty()) throw Error(args.positional().front(), "unexpected argument (see --help)");
+  if (!args.positional().empty()) throw UsageError(args.positional().front(), "unexpected argument (see --help)");
   const std::string dir = args.required("puppet");
   const std::string out = args.get("out", dir + "/check.png");
   const Puppet puppet = load_puppet(dir);
 
-  std::printf("%s: %d layers, %dx%d, centroid (%.1f, %.1f)\n", dir.c_str(), puppet.layer_count(), puppet.width,
+  std::printf("%s: %s, %dx%d, centroid (%.1f, %.1f)\n", dir.c_str(), count_of(puppet.layer_count(), "layer").c_str(), puppet.width,
               puppet.height, puppet.centroid.x(), puppet.centroid.y());
   for (const Layer& l : puppet.layers) {
     const MeshQuality q = mesh_quality(l.mesh);

@@ -1,7 +1,7 @@
 // lpuppet demo --out DIR: the README's main job. Generates a character with a
 // short sequence, checks the puppet, fits it to the frames with lpuppet fit and
 // measures the fit against the ground truth, then uses the fits as a user would
-// (SPEC §4): lpuppet animate, propagate and retarget. Writes everything a
+// (docs/method.md §9): lpuppet animate, propagate and retarget. Writes everything a
 // person looks at into one folder, with a report (Markdown and HTML).
 #include <lpuppet/io/image_io.hpp>
 #include <lpuppet/io/pose_io.hpp>
@@ -302,27 +302,27 @@ int run_demo(int argc, char** argv) {
     std::cout << kHelp;
     return 0;
   }
-  if (!args.positional().empty()) throw Error(args.positional().front(), "unexpected argument (see --help)");
+  if (!args.positional().empty()) throw UsageError(args.positional().front(), "unexpected argument (see --help)");
   const std::string out = args.get("out", "out/demo");
   const CharacterKind kind = [&] {
     try {
       return parse_character_kind(args.get("kind", "articulated"));
     } catch (const Error& e) {
-      throw Error("--kind", e.problem());
+      throw UsageError("--kind", e.problem());
     }
   }();
   const long seed = args.integer("seed", 1, 0, 2147483647L);
   const int frames = static_cast<int>(args.integer("frames", 6, 1, 100));
   const auto t0 = Clock::now();
 
-  OutputFolder folder(out, "report.md");
+  OutputFolder folder(out, "lpuppet demo");
   const std::string dir = folder.path();
   const GeneratedCharacter gc = make_character(kind, static_cast<std::uint64_t>(seed));
   const std::vector<Pose> poses = random_sequence(gc.truth, static_cast<std::uint64_t>(seed), frames);
   write_generated(gc, poses, dir + "/character");
-  std::printf("generated %s %s character (seed %ld): %d layers, %d frames -> character/\n",
+  std::printf("generated %s %s character (seed %ld): %s, %s -> character/\n",
               kind == CharacterKind::articulated ? "an" : "a", to_string(kind), seed,
-              gc.puppet.layer_count(), frames);
+              count_of(gc.puppet.layer_count(), "layer").c_str(), count_of(frames, "frame").c_str());
 
   // From here on the puppet is a user's: loaded and validated from its folder.
   const Puppet puppet = load_puppet(dir + "/character/puppet");
@@ -378,11 +378,18 @@ int run_demo(int argc, char** argv) {
     middle.push_back(c);
     bottom.push_back(b);
   }
-  cv::Mat row1, row2, row3, sheet;
+  std::vector<cv::Mat> names;
+  for (std::size_t i = 0; i < rows.size(); ++i)
+    names.push_back(caption_band(rows[i].stem + ": " + fmt("%.2f", rows[i].fit.mean_visible) + " px", top[i].cols, 0.4));
+  cv::Mat row0, row1, row2, row3, sheet;
+  cv::hconcat(names, row0);
   cv::hconcat(top, row1);
   cv::hconcat(middle, row2);
   cv::hconcat(bottom, row3);
-  cv::vconcat(std::vector<cv::Mat>{row1, row2, row3}, sheet);
+  cv::vconcat(std::vector<cv::Mat>{caption_band("the frames (each with the fit's mean track error)", row1.cols), row0, row1,
+                                   caption_band("the fitted puppet over each frame (lpuppet fit)", row1.cols), row2,
+                                   caption_band("the known pose over each frame (the ground truth)", row1.cols), row3},
+              sheet);
   write_image_atomically(dir + "/sheet.png", sheet);
   const double n = static_cast<double>(std::max<std::size_t>(1, truth.size()));
   std::printf("  %d frames in %.1f s, mean error %.3f px (floor %.3f px) -> fitted/, rendered/, sheet.png\n", frames,
@@ -435,9 +442,9 @@ int run_demo(int argc, char** argv) {
   write_text(dir + "/character2/map.json", retarget_map(puppet, gc2.puppet, mapped).dump(2) + "\n");
   std::string map_text;
   for (const std::string& m : mapped) map_text += (map_text.empty() ? "" : ", ") + m;
-  std::printf("second character: %s %s character (seed %ld), %d layers -> character2/puppet/, reference.png; map "
+  std::printf("second character: %s %s character (seed %ld), %s -> character2/puppet/, reference.png; map "
               "by layer names -> character2/map.json (%s)\n",
-              kind2 == CharacterKind::articulated ? "an" : "a", to_string(kind2), seed2, gc2.puppet.layer_count(),
+              kind2 == CharacterKind::articulated ? "an" : "a", to_string(kind2), seed2, count_of(gc2.puppet.layer_count(), "layer").c_str(),
               map_text.c_str());
   const std::vector<std::string> retarget_args = {
       "lpuppet", "retarget", "--from", "fitted/poses.json", "--source", "character/puppet", "--target",
@@ -473,7 +480,7 @@ int run_demo(int argc, char** argv) {
   }
   md << "\nMean over frames: fit " << fit_sum / n << " px (floor " << floor_sum / n << " px), " << sec_sum / n
      << " s per frame.\n\n"
-     << "What the fits are for (SPEC §4), each made by the lpuppet command a user would run, run in this folder:\n\n"
+     << "What the fits are for (docs/method.md §9), each made by the lpuppet command a user would run, run in this folder:\n\n"
      << "- `animation/`: `" << shown(animate_args) << "`: in-betweens through the fitted poses (" << animation_frames
      << " frames: " << std::filesystem::path(animation_video).filename().string() << ", animation.gif, sheet.png);\n"
      << "- `propagated/`: `" << shown(propagate_args, 9) << "`: `" << edit_png << "`, the layer " << edited_name

@@ -1,4 +1,4 @@
-// lpuppet fit --puppet DIR --out OUT FRAME.png...: the pose of every frame (SPEC §7).
+// lpuppet fit --puppet DIR --out OUT FRAME.png...: the pose of every frame (docs/method.md §10).
 #include <lpuppet/fit/baselines.hpp>
 #include <lpuppet/fit/capture.hpp>
 #include <lpuppet/fit/sequence.hpp>
@@ -8,7 +8,9 @@
 #include <lpuppet/io/puppet_io.hpp>
 #include <lpuppet/io/video_frames.hpp>
 
+#include <atomic>
 #include <chrono>
+#include <unistd.h>
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
@@ -19,6 +21,7 @@
 #include "args.hpp"
 #include "commands.hpp"
 #include "draw.hpp"
+#include "output_folder.hpp"
 
 namespace lpuppet::cli {
 
@@ -26,7 +29,7 @@ namespace {
 const char* kHelp =
     "usage: lpuppet fit --puppet DIR --out OUT [options] FRAME.png|VIDEO...\n"
     "\n"
-    "Fits the puppet to every frame as one job (SPEC.md §2, §3): the frames are\n"
+    "Fits the puppet to every frame as one job (docs/method.md §7, §8): the frames are\n"
     "fitted in the order of the minimum spanning tree of their image distances,\n"
     "rooted at the reference, each from its tree parent's fit and seeing the\n"
     "texture completed by the frames of the tree's earlier levels. Writes into OUT:\n"
@@ -34,10 +37,15 @@ const char* kHelp =
     "                     started from, \"\" the reference pose), scale, handle\n"
     "                     parameters per layer, energy, confidence in [0, 1], seconds\n"
     "  STEM.labels.png    0 background, k = 1 + the layer's index in puppet.json\n"
+    "  STEM.labels.preview.png  the labels in the layer colours of lpuppet check\n"
     "  STEM.warped.png    the puppet at the fitted pose (RGBA, frame size)\n"
     "  STEM.overlay.png   the warped puppet blended over the frame\n"
     "  tracks.json        with --track: where each point landed in each frame\n"
     "  puppet/            the puppet after texture completion by every frame\n"
+    "  .lpuppet-output    the files lpuppet wrote into OUT: OUT must be new, empty or\n"
+    "                     an earlier output of lpuppet fit, and a file not listed there\n"
+    "                     is never written over; OUT may not be, hold or lie inside\n"
+    "                     the puppet folder\n"
     "Every file is written whole (through a temporary file); poses.json and\n"
     "tracks.json are rewritten after each frame, so a failure leaves the outputs\n"
     "of the frames already fitted intact; puppet/ is written when the job ends.\n"
@@ -49,7 +57,8 @@ const char* kHelp =
     "  --out OUT             the output folder (created if missing)\n"
     "  --track POINTS.json   {\"points\": [{\"layer\": \"head\", \"at\": [x, y]}, ...]}\n"
     "  --background R,G,B    frames are RGB on this background colour (0-255 each);\n"
-    "                        enclosed pixels of that colour stay character\n"
+    "                        enclosed pixels of that colour stay character; a frame\n"
+    "                        with transparent pixels keeps its alpha\n"
     "  --masks DIR           a mask per frame, DIR/<frame file name> (alpha, or grey >= 128)\n"
     "  --every K             of a video, every K-th frame (default 1)\n"
     "  --order tree|given    the fitting order: the spanning tree (default), or the\n"
@@ -64,18 +73,18 @@ const char* kHelp =
     "                        puppet/ too\n"
     "  --cycle-consistency   the first iteration of each frame matches the drawing\n"
     "                        with matches made consistent over all the frames\n"
-    "                        (SPEC.md §3; every pair of frames up to 12, beyond\n"
+    "                        (docs/method.md §8; every pair of frames up to 12, beyond\n"
     "                        each frame with its parent and 4 nearest)\n"
     "  --first-match start|drawing\n"
     "                        what the first iteration of a frame matches: the puppet\n"
     "                        posed as the frame starts (default; frames of one\n"
     "                        animation) or the drawing (unrelated poses)\n"
-    "  --model layered|single-layer|layered-rigid   lpuppet, or a baseline (SPEC.md §5)\n"
+    "  --model layered|single-layer|layered-rigid   lpuppet, or a baseline (docs/method.md §11)\n"
     "  --grid N              single-layer: handles on an N-cell grid (default 4)\n"
     "  --iterations N        at most N iterations per frame (default 12)\n"
     "  --bare-weight W       tau_bare: how hard the character pixels the puppet leaves\n"
     "                        bare pull its bendable layers (default 0.3; 0: off)\n"
-    "  --pair-weight W       w_pair of the layer segmentation (default 7, SPEC.md;\n"
+    "  --pair-weight W       w_pair of the layer segmentation (default 7, docs/method.md §6.4;\n"
     "                        1 keeps the thin slivers a layer behind shows)\n"
     "  --threads N           threads (default 1): frames of different subtrees at\n"
     "                        once; the results do not depend on it\n"
@@ -86,7 +95,12 @@ const char* kHelp =
     "                        the tree's earlier levels (default; the frames of a\n"
     "                        level are fitted at once) or its tree ancestors only\n"
     "                        (every subtree at once)\n"
-    "  --quiet               no progress on stderr, no summary line\n";
+    "  --quiet               no progress on stderr, no summary line\n"
+    "\n"
+    "The summary line names the doubtful frames: confidence below 0.88 after the\n"
+    "retries (docs/method.md §7.5-7.6); look at their overlays first. A frame must be\n"
+    "at least 8 px a side and at most 4.2 million pixels, and its character may not\n"
+    "be (almost) the whole frame. Usage errors exit with 2, other errors with 1.\n";
 
 /// The frame composited over white, the warped puppet at half opacity on top.
 cv::Mat overlay(const TargetFrame& f, const Rendering& r) {
@@ -125,18 +139,18 @@ int run_fit(int argc, char** argv) {
     return 0;
   }
   const std::string dir = args.required("puppet"), out = args.required("out");
-  if (args.positional().empty()) throw Error("lpuppet fit", "no frames given (see --help)");
+  if (args.positional().empty()) throw UsageError("lpuppet fit", "no frames given (see --help)");
   std::string from = args.get("from", "parent");
   if (from == "previous") from = "parent";
   if (from != "parent" && from != "reference")
-    throw Error("--from", "expects parent or reference, got '" + from + "'");
+    throw UsageError("--from", "expects parent or reference, got '" + from + "'");
   const std::string order = args.get("order", "tree"), model_name = args.get("model", "layered");
-  if (order != "tree" && order != "given") throw Error("--order", "expects tree or given, got '" + order + "'");
+  if (order != "tree" && order != "given") throw UsageError("--order", "expects tree or given, got '" + order + "'");
   const std::string first_match = args.get("first-match", "start");
   if (first_match != "start" && first_match != "drawing")
-    throw Error("--first-match", "expects start or drawing, got '" + first_match + "'");
+    throw UsageError("--first-match", "expects start or drawing, got '" + first_match + "'");
   if (model_name != "layered" && model_name != "single-layer" && model_name != "layered-rigid")
-    throw Error("--model", "expects layered, single-layer or layered-rigid, got '" + model_name + "'");
+    throw UsageError("--model", "expects layered, single-layer or layered-rigid, got '" + model_name + "'");
   const bool quiet = args.flag("quiet");
   FrameSource source;
   if (args.has("background")) source.background = parse_colour(args.get("background"));
@@ -150,7 +164,7 @@ int run_fit(int argc, char** argv) {
   job.cycle_consistency = args.flag("cycle-consistency");
   const std::string texture_from = args.get("texture-from", "levels");
   if (texture_from != "levels" && texture_from != "ancestors")
-    throw Error("--texture-from", "expects levels or ancestors, got '" + texture_from + "'");
+    throw UsageError("--texture-from", "expects levels or ancestors, got '" + texture_from + "'");
   job.texture_sharing = texture_from == "ancestors" ? TextureSharing::ancestors : TextureSharing::earlier_levels;
   CaptureOptions& options = job.capture;
   options.max_iterations = static_cast<int>(args.integer("iterations", 12, 1, 100));
@@ -163,7 +177,7 @@ int run_fit(int argc, char** argv) {
   video_options.every = static_cast<int>(args.integer("every", 1, 1, 1000000));
   video_options.source = source;
   video_options.masks_dir = masks;
-  if (out == dir) throw Error(out, "the output folder must not be the puppet folder");
+  check_output_apart(out, {{dir, "the puppet folder"}, {masks, "the masks folder"}});
 
   // Everything that can be checked before the first frame is checked here.
   const Puppet puppet = load_puppet(dir);
@@ -198,12 +212,18 @@ int run_fit(int argc, char** argv) {
   }
   SequenceInput input;
   for (const FrameEntry& e : entries) input.names.push_back(e.name);
-  input.load = [&entries, source, masks](int i) {
+  std::atomic<bool> told_alpha{false};
+  input.load = [&entries, &told_alpha, source, masks, quiet](int i) {
     const FrameEntry& e = entries[static_cast<std::size_t>(i)];
     if (e.video) return e.video->load(e.k);
     FrameSource fs = source;
     if (!masks.empty()) fs.mask_path = (std::filesystem::path(masks) / e.name).string();
-    return read_frame(e.path, fs);
+    MaskOrigin origin = MaskOrigin::alpha;
+    TargetFrame f = read_frame(e.path, fs, &origin);
+    if (source.background && origin == MaskOrigin::alpha && !quiet && !told_alpha.exchange(true))
+      std::fprintf(stderr, "note: %s has transparent pixels: its alpha is the character, --background is used for frames without\n",
+                   e.path.c_str());
+    return f;
   };
   if (args.has("start")) {
     const std::string path = args.get("start");
@@ -226,10 +246,10 @@ int run_fit(int argc, char** argv) {
     std::vector<char> refit(static_cast<std::size_t>(N), 0);
     for (const std::string& stem : split_list(args.get("only"))) {
       const auto it = by_stem.find(stem);
-      if (it == by_stem.end()) throw Error("--only", "frame '" + stem + "' is not on the command line");
+      if (it == by_stem.end()) throw UsageError("--only", "frame '" + stem + "' is not on the command line");
       refit[static_cast<std::size_t>(it->second)] = 1;
     }
-    if (std::find(refit.begin(), refit.end(), 1) == refit.end()) throw Error("--only", "names no frame");
+    if (std::find(refit.begin(), refit.end(), 1) == refit.end()) throw UsageError("--only", "names no frame");
     for (const PoseFrame& f : read_poses(poses_path, model.puppet)) {
       const auto it = by_name.find(f.image);
       if (it == by_name.end()) continue;  // a frame of the earlier run not given now: left as it is
@@ -239,7 +259,7 @@ int run_fit(int argc, char** argv) {
     input.fitted.resize(static_cast<std::size_t>(N));
     for (int i = 0; i < N; ++i) {
       const std::size_t k = static_cast<std::size_t>(i);
-      if (!have[k] && refit[k]) throw Error("--only", "frame '" + stem_of(entries[k].name) + "' is not in " + poses_path);
+      if (!have[k] && refit[k]) throw UsageError("--only", "frame '" + stem_of(entries[k].name) + "' is not in " + poses_path);
       if (!have[k]) throw Error(entries[k].path, "is not in " + poses_path + " (--only needs the frames of that run)");
       if (!refit[k]) input.fitted[k] = written[k].pose;
     }
@@ -253,6 +273,18 @@ int run_fit(int argc, char** argv) {
     }
   }
 
+  // OUT is new, empty, or an earlier output of lpuppet fit: what the run will
+  // write there must be absent or written by lpuppet (its manifest).
+  FolderManifest manifest(out, "lpuppet fit");
+  {
+    std::vector<std::string> planned = {"poses.json"};
+    if (!points.empty()) planned.push_back("tracks.json");
+    for (int i = 0; i < N; ++i)
+      if (!only || !input.fitted[static_cast<std::size_t>(i)])
+        for (const char* suffix : {".labels.png", ".labels.preview.png", ".warped.png", ".overlay.png"})
+          planned.push_back(stem_of(entries[static_cast<std::size_t>(i)].name) + suffix);
+    manifest.check(planned, only ? "" : "puppet");
+  }
   bool out_ready = false;
   auto ensure_out = [&] {
     if (out_ready) return;
@@ -276,21 +308,30 @@ int run_fit(int argc, char** argv) {
   const int to_fit = only ? static_cast<int>(std::count(input.fitted.begin(), input.fitted.end(), std::nullopt)) : N;
   if (!quiet) std::fprintf(stderr, "reading %d frame%s...\n", N, N == 1 ? "" : "s");
   SequenceCallbacks callbacks;
+  // Progress on stderr: a line per fitted frame; on a terminal also the
+  // iteration under way, on one line that each update rewrites.
+  const bool tty = isatty(fileno(stderr)) != 0;
   callbacks.progress = [&](const SequenceProgress& p) {
-    if (!quiet)
-      std::fprintf(stderr, "[%d/%d done] %s: iteration %d/%d, energy %.4g, moved %.3g px, %.2f s\n", p.done, p.total,
+    if (!quiet && tty)
+      std::fprintf(stderr, "\r\033[K[%d/%d done] %s: iteration %d/%d, energy %.4g, moved %.3g px, %.2f s", p.done, p.total,
                    input.names[static_cast<std::size_t>(p.frame)].c_str(), p.capture.iteration, p.capture.max_iterations,
                    p.capture.energy, p.capture.moved_px, p.capture.seconds);
     return true;
   };
   int finished = 0;
+  std::vector<int> doubtful;  // frame indices, confidence below CaptureOptions::restart_below_confidence
   callbacks.frame_done = [&](const FrameFit& f) {
     ensure_out();
     const std::size_t k = static_cast<std::size_t>(f.index);
     const std::string& name = input.names[k];
     const std::string stem = stem_of(name);
     const CaptureResult& r = *f.fit;
-    write_labels_png(out + "/" + stem + ".labels.png", puppet_labels(model, r.labels, r.correspondence, puppet_reference));
+    const std::vector<std::string> files = {stem + ".labels.png", stem + ".labels.preview.png", stem + ".warped.png",
+                                            stem + ".overlay.png", "poses.json", points.empty() ? "" : "tracks.json"};
+    manifest.add(files);
+    const LabelImage labels = puppet_labels(model, r.labels, r.correspondence, puppet_reference);
+    write_labels_png(out + "/" + stem + ".labels.png", labels);
+    write_image_atomically(out + "/" + stem + ".labels.preview.png", labels_preview(labels, puppet.layer_count()));
     write_rgba_png(out + "/" + stem + ".warped.png", r.rendering.color, r.rendering.alpha);
     write_image_atomically(out + "/" + stem + ".overlay.png", overlay(*f.frame, r.rendering));
     PoseFrame& pf = written[k];
@@ -309,10 +350,11 @@ int run_fit(int argc, char** argv) {
     }
     write_lists();
     ++finished;
+    if (r.confidence < options.restart_below_confidence) doubtful.push_back(f.index);
     if (!quiet)
-      std::fprintf(stderr, "[%d/%d done] %s: from %s, %d iterations%s, confidence %.2f, %.2f s\n", finished, to_fit,
+      std::fprintf(stderr, "%s[%d/%d done] %s: from %s, %d iteration%s%s, confidence %.2f, %.2f s\n", tty ? "\r\033[K" : "", finished, to_fit,
                    name.c_str(), pf.parent.empty() ? "the reference" : pf.parent.c_str(), r.iterations,
-                   r.converged ? " (converged)" : "", r.confidence, f.seconds);
+                   r.iterations == 1 ? "" : "s", r.converged ? " (converged)" : "", r.confidence, f.seconds);
   };
   const SequenceResult result = fit_sequence(model.puppet, input, job, callbacks);
   if (!quiet && N > 1) {
@@ -325,8 +367,24 @@ int run_fit(int argc, char** argv) {
     std::fprintf(stderr, "\n");
   }
   ensure_out();
-  if (!only) save_puppet(result.puppet, out + "/puppet");
-  if (!quiet) std::printf("%s: fitted %d frame%s\n", out.c_str(), to_fit, to_fit == 1 ? "" : "s");
+  if (!only) {
+    std::vector<std::string> files = {"puppet/puppet.json"};
+    for (const Layer& l : result.puppet.layers) files.push_back("puppet/" + l.image);
+    manifest.add(files);
+    save_puppet(result.puppet, out + "/puppet");
+  }
+  if (!quiet) {
+    std::printf("%s: fitted %d frame%s", out.c_str(), to_fit, to_fit == 1 ? "" : "s");
+    if (doubtful.empty()) {
+      std::printf(", none doubtful\n");
+    } else {
+      std::printf(", %d doubtful (confidence below %.2f, docs/method.md §7):", static_cast<int>(doubtful.size()),
+                  options.restart_below_confidence);
+      std::sort(doubtful.begin(), doubtful.end());
+      for (int d : doubtful) std::printf(" %s", stem_of(input.names[static_cast<std::size_t>(d)]).c_str());
+      std::printf("\n");
+    }
+  }
   return 0;
 }
 

@@ -34,7 +34,7 @@ const char* kHelp =
     "  --height H     frame height (default 400)\n"
     "\n"
     "Writes DIR/puppet/ (puppet.json and one RGBA PNG per layer), DIR/frames/frame_NN.png\n"
-    "(RGBA, alpha = character) and DIR/truth/: poses.json (the true parameters, SPEC §7\n"
+    "(RGBA, alpha = character) and DIR/truth/: poses.json (the true parameters, docs/method.md §10\n"
     "format), frame_NN.labels.png (0 background, k = 1 + layer index) and, per layer,\n"
     "frame_NN.LAYER.location.pfm: over the reference frame, x and y where each\n"
     "reference pixel lands, and validity (0 not a pixel of the layer, 1 hidden, 2 visible).\n";
@@ -70,16 +70,16 @@ int run_generate(int argc, char** argv) {
     std::cout << kHelp;
     return 0;
   }
-  if (!args.positional().empty()) throw Error(args.positional().front(), "unexpected argument (see --help)");
+  if (!args.positional().empty()) throw UsageError(args.positional().front(), "unexpected argument (see --help)");
   const CharacterKind kind = [&] {
     try {
       return parse_character_kind(args.required("kind"));
     } catch (const Error& e) {
-      throw Error("--kind", e.problem());
+      throw UsageError("--kind", e.problem());
     }
   }();
   const long seed = args.integer("seed", 1, 0, 2147483647L);
-  if (!args.has("seed")) throw Error("--seed", "is required (see --help)");
+  if (!args.has("seed")) throw UsageError("--seed", "is required (see --help)");
   const std::string out = args.required("out");
   const int frames = static_cast<int>(args.integer("frames", 6, 1, 1000));
   CharacterOptions options;
@@ -87,11 +87,11 @@ int run_generate(int argc, char** argv) {
   options.height = static_cast<int>(args.integer("height", 400, 160, 4096));
   const GeneratedCharacter gc = make_character(kind, static_cast<std::uint64_t>(seed), options);
   const std::vector<Pose> poses = random_sequence(gc.truth, static_cast<std::uint64_t>(seed), frames);
-  OutputFolder folder(out, "puppet/puppet.json");
+  OutputFolder folder(out, "lpuppet generate");
   write_generated(gc, poses, folder.path());
   folder.commit();
-  std::printf("%s: %s character (seed %ld), %d layers, %d frames\n", out.c_str(), to_string(kind), seed,
-              gc.puppet.layer_count(), frames);
+  std::printf("%s: %s character (seed %ld), %s, %s\n", out.c_str(), to_string(kind), seed,
+              count_of(gc.puppet.layer_count(), "layer").c_str(), count_of(frames, "frame").c_str());
   return 0;
 }
 

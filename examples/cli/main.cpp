@@ -1,11 +1,14 @@
 // lpuppet: the command-line tool. `lpuppet COMMAND --help` for each command.
 #include <lpuppet/core/error.hpp>
+#include <lpuppet/version.hpp>
 
 #include <cstring>
+#include <filesystem>
 #include <exception>
 #include <iostream>
 #include <new>
 
+#include "args.hpp"
 #include "commands.hpp"
 
 namespace {
@@ -13,6 +16,7 @@ const char* kUsage =
     "lpuppet: pose capture of hand-drawn cartoon characters with layered puppets\n"
     "\n"
     "usage: lpuppet COMMAND [options]    (lpuppet COMMAND --help for its options)\n"
+    "       lpuppet --version\n"
     "\n"
     "commands:\n"
     "  generate   make a cartoon character puppet, posed frames and their ground truth\n"
@@ -28,8 +32,12 @@ const char* kUsage =
 int main(int argc, char** argv) {
   using namespace lpuppet::cli;
   if (argc < 2 || !std::strcmp(argv[1], "--help") || !std::strcmp(argv[1], "-h") || !std::strcmp(argv[1], "help")) {
-    std::cout << kUsage;
+    (argc < 2 ? std::cerr : std::cout) << kUsage;
     return argc < 2 ? 2 : 0;
+  }
+  if (!std::strcmp(argv[1], "--version") || !std::strcmp(argv[1], "version")) {
+    std::cout << "lpuppet " << LPUPPET_VERSION << "\n";
+    return 0;
   }
   const std::string cmd = argv[1];
   try {
@@ -43,8 +51,15 @@ int main(int argc, char** argv) {
     if (cmd == "propagate") return run_propagate(argc, argv);
     std::cerr << "lpuppet: unknown command '" << cmd << "' (see lpuppet --help)\n";
     return 2;
+  } catch (const UsageError& e) {
+    std::cerr << "lpuppet " << cmd << ": " << e.what() << "\n";
+    return 2;
   } catch (const lpuppet::Error& e) {
     std::cerr << "lpuppet " << cmd << ": " << e.what() << "\n";
+    return 1;
+  } catch (const std::filesystem::filesystem_error& e) {
+    const std::string path = e.path1().empty() ? std::string() : e.path1().string() + ": ";
+    std::cerr << "lpuppet " << cmd << ": " << path << e.code().message() << "\n";
     return 1;
   } catch (const std::bad_alloc&) {
     std::cerr << "lpuppet " << cmd << ": out of memory\n";

@@ -1,5 +1,5 @@
 // lpuppet propagate --fitted OUT --edit LAYER=NEW.png --out OUT2 FRAME.png...:
-// a layer edited once, carried into every fitted frame (SPEC §4, the paper's
+// a layer edited once, carried into every fitted frame (docs/method.md §9, the paper's
 // Figures 1 and 17).
 #include <lpuppet/apps/propagate.hpp>
 #include <lpuppet/io/image_io.hpp>
@@ -25,7 +25,7 @@ namespace {
 const char* kHelp =
     "usage: lpuppet propagate --fitted OUT --edit LAYER=NEW.png [--edit ...] --out OUT2 [options] FRAME.png...\n"
     "\n"
-    "Carries a layer's new drawing into every fitted frame (SPEC.md §4, the paper's\n"
+    "Carries a layer's new drawing into every fitted frame (docs/method.md §9, the paper's\n"
     "Figures 1 and 17): draw the change once, on the layer's reference image, and\n"
     "each OUT2/STEM.png is the original drawing FRAME.png with the edited layer's\n"
     "new texture carried there through the fitted deformation, where the fit\n"
@@ -61,15 +61,15 @@ std::pair<int, std::string> parse_edit(const std::string& s, const Puppet& puppe
   for (std::size_t eq = s.find('='); eq != std::string::npos; eq = s.find('=', eq + 1)) {
     const int l = puppet.find_layer(s.substr(0, eq));
     if (l >= 0) {
-      if (eq + 1 >= s.size()) throw Error("--edit", "'" + s + "' names no image (expects LAYER=NEW.png)");
+      if (eq + 1 >= s.size()) throw UsageError("--edit", "'" + s + "' names no image (expects LAYER=NEW.png)");
       return {l, s.substr(eq + 1)};
     }
   }
   const std::size_t eq = s.find('=');
-  if (eq == std::string::npos) throw Error("--edit", "expects LAYER=NEW.png, got '" + s + "'");
+  if (eq == std::string::npos) throw UsageError("--edit", "expects LAYER=NEW.png, got '" + s + "'");
   std::string names;
   for (int l = 0; l < puppet.layer_count() && l < 12; ++l) names += (l ? ", " : "") + puppet.layers[l].name;
-  throw Error("--edit", "no layer '" + s.substr(0, eq) + "' in " + puppet_dir + " (its layers: " + names + ")");
+  throw UsageError("--edit", "no layer '" + s.substr(0, eq) + "' in " + puppet_dir + " (its layers: " + names + ")");
 }
 
 std::string stem_of(const std::string& path) { return std::filesystem::path(path).stem().string(); }
@@ -81,7 +81,7 @@ int run_propagate(int argc, char** argv) {
   std::vector<char*> rest;
   for (int i = 0; i < argc; ++i) {
     if (i >= 2 && !std::strcmp(argv[i], "--edit")) {
-      if (i + 1 >= argc) throw Error("--edit", "needs a value");
+      if (i + 1 >= argc) throw UsageError("--edit", "needs a value");
       edit_args.push_back(argv[++i]);
     } else if (i >= 2 && !std::strncmp(argv[i], "--edit=", 7)) {
       edit_args.push_back(argv[i] + 7);
@@ -96,16 +96,15 @@ int run_propagate(int argc, char** argv) {
   }
   namespace fs = std::filesystem;
   const std::string fitted = args.required("fitted"), out = args.required("out");
-  if (edit_args.empty()) throw Error("--edit", "is required (see --help)");
-  if (args.positional().empty()) throw Error("lpuppet propagate", "no frames given (see --help)");
+  if (edit_args.empty()) throw UsageError("--edit", "is required (see --help)");
+  if (args.positional().empty()) throw UsageError("lpuppet propagate", "no frames given (see --help)");
   const bool quiet = args.flag("quiet");
   PropagateOptions options;
   if (args.has("background")) options.background = parse_colour(args.get("background"));
   std::error_code ec;
   if (!fs::is_directory(fitted, ec)) throw Error(fitted, "not found (expects the output folder of lpuppet fit)");
   const std::string puppet_dir = args.get("puppet", (fs::path(fitted) / "puppet").string());
-  if (fs::equivalent(out, fitted, ec) || fs::equivalent(out, puppet_dir, ec))
-    throw Error(out, "the output folder must not be the fitted folder or the puppet folder");
+  check_output_apart(out, {{fitted, "the fitted folder"}, {puppet_dir, "the puppet folder"}});
 
   // Everything that can be checked before the first frame is checked here.
   const Puppet puppet = load_puppet(puppet_dir);
@@ -118,7 +117,7 @@ int run_propagate(int argc, char** argv) {
   for (const std::string& e : edit_args) {
     const auto [layer, file] = parse_edit(e, puppet, puppet_dir);
     for (const LayerEdit& other : edits)
-      if (other.layer == layer) throw Error("--edit", "layer '" + puppet.layers[layer].name + "' is edited twice");
+      if (other.layer == layer) throw UsageError("--edit", "layer '" + puppet.layers[layer].name + "' is edited twice");
     io_detail::Decoded d = io_detail::decode_rgba(file);
     if (d.rgb.width != puppet.width || d.rgb.height != puppet.height)
       throw Error(file, "is " + std::to_string(d.rgb.width) + "x" + std::to_string(d.rgb.height) +
@@ -149,7 +148,7 @@ int run_propagate(int argc, char** argv) {
   }
   const EditPropagator propagate(puppet, edits, options);
 
-  OutputFolder folder(out, "edits.txt");
+  OutputFolder folder(out, "lpuppet propagate");
   std::string record = "lpuppet propagate\nfitted: " + fitted + "\npuppet: " + puppet_dir + "\n";
   for (std::size_t i = 0; i < edits.size(); ++i)
     record += "edit: " + puppet.layers[edits[i].layer].name + " = " + edit_files[i] + "\n";

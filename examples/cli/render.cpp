@@ -7,9 +7,11 @@
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
+#include <set>
 
 #include "args.hpp"
 #include "commands.hpp"
+#include "output_folder.hpp"
 
 namespace lpuppet::cli {
 
@@ -33,14 +35,16 @@ int run_render(int argc, char** argv) {
     std::cout << kHelp;
     return 0;
   }
-  if (!args.positional().empty()) throw Error(args.positional().front(), "unexpected argument (see --help)");
+  if (!args.positional().empty()) throw UsageError(args.positional().front(), "unexpected argument (see --help)");
   const std::string dir = args.required("puppet"), poses_file = args.required("pose"), out = args.required("out");
   RenderOptions ro;
   ro.width = static_cast<int>(args.integer("width", 0, 1, 16384));
   ro.height = static_cast<int>(args.integer("height", 0, 1, 16384));
   const Puppet puppet = load_puppet(dir);
   const std::vector<PoseFrame> frames = read_poses(poses_file, puppet);
-  std::filesystem::create_directories(out);
+  check_output_apart(out, {{dir, "the puppet folder"}});
+  OutputFolder folder(out, "lpuppet render");
+  std::set<std::string> written;
   for (std::size_t i = 0; i < frames.size(); ++i) {
     std::string stem = std::filesystem::path(frames[i].image).stem().string();
     if (stem.empty()) {
@@ -49,10 +53,13 @@ int run_render(int argc, char** argv) {
       stem = buf;
     }
     const Rendering r = render(puppet, frames[i].pose, ro);
-    write_rgba_png(out + "/" + stem + ".png", r.color, r.alpha);
-    write_labels_png(out + "/" + stem + ".labels.png", r.layer);
+    if (!written.insert(stem).second)
+      throw Error(poses_file, "names frame '" + stem + "' twice: their renderings would overwrite each other");
+    write_rgba_png(folder.path() + "/" + stem + ".png", r.color, r.alpha);
+    write_labels_png(folder.path() + "/" + stem + ".labels.png", r.layer);
   }
-  std::printf("%s: rendered %d frames\n", out.c_str(), static_cast<int>(frames.size()));
+  folder.commit();
+  std::printf("%s: rendered %d frame%s\n", out.c_str(), static_cast<int>(frames.size()), frames.size() == 1 ? "" : "s");
   return 0;
 }
 

@@ -1,5 +1,5 @@
 // lpuppet retarget --from POSES.json --source DIR --target DIR --out OUT:
-// motion transfer onto another puppet (SPEC §4, the paper's Figure 16).
+// motion transfer onto another puppet (docs/method.md §9, the paper's Figure 16).
 #include <lpuppet/apps/animate.hpp>
 #include <lpuppet/apps/retarget.hpp>
 #include <lpuppet/io/pose_io.hpp>
@@ -21,8 +21,8 @@ namespace {
 const std::string kHelp = std::string(
     "usage: lpuppet retarget --from POSES.json --source DIR --target DIR --out OUT [--map MAP.json] [options]\n"
     "\n"
-    "Carries the motion of the source puppet's poses to the target puppet (SPEC.md\n"
-    "§4, the paper's Figure 16): each mapped handle's motion relative to the\n"
+    "Carries the motion of the source puppet's poses to the target puppet (docs/method.md\n"
+    "§9, the paper's Figure 16): each mapped handle's motion relative to the\n"
     "reference pose goes to its target handle, the translations scaled by the\n"
     "ratio of the puppets' sizes (the diagonals of their opaque bounding boxes).\n"
     "Target handles the map leaves out follow the nearest mapped handle of their\n"
@@ -51,16 +51,13 @@ int run_retarget(int argc, char** argv) {
     std::cout << kHelp;
     return 0;
   }
-  if (!args.positional().empty()) throw Error(args.positional().front(), "unexpected argument (see --help)");
+  if (!args.positional().empty()) throw UsageError(args.positional().front(), "unexpected argument (see --help)");
   const std::string poses_file = args.required("from"), source_dir = args.required("source"),
                     target_dir = args.required("target"), out = args.required("out");
   const AnimationSettings settings = animation_settings(args);
   RetargetOptions options;
   options.translation_scale = args.number("translation-scale", 0, 1e-3, 1e3);
-  namespace fs = std::filesystem;
-  std::error_code ec;
-  if (fs::equivalent(out, source_dir, ec) || fs::equivalent(out, target_dir, ec))
-    throw Error(out, "the output folder must not be a puppet folder");
+  check_output_apart(out, {{source_dir, "the source puppet folder"}, {target_dir, "the target puppet folder"}});
 
   const Puppet source = load_puppet(source_dir);
   const Puppet target = load_puppet(target_dir);
@@ -88,7 +85,7 @@ int run_retarget(int argc, char** argv) {
   const std::vector<KeyTiming> timing = animation_timing(settings, images);
   const std::vector<AnimationFrame> frames = inbetween_frames(target, carried, timing, settings.inbetweens);
   const std::vector<std::string> names = animation_names(images, frames, poses_file);
-  write_animation(out, target, target_keys, frames, names, settings);
+  write_animation(out, target, target_keys, frames, names, settings, "lpuppet retarget");
   return 0;
 }
 

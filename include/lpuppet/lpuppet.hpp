@@ -3,6 +3,8 @@
 /// Umbrella header: the whole toolkit, stage by stage. It is also the root of
 /// the generated single header (tools/amalgamate).
 
+#include "version.hpp"
+
 // core: dual numbers, images, geometry, errors, threads
 #include "core/dual.hpp"
 #include "core/error.hpp"
@@ -13,7 +15,7 @@
 #include "core/parallel.hpp"
 #include "core/scalar.hpp"
 
-// model: the puppet, its meshes, weights and skinning (SPEC §1)
+// model: the puppet, its meshes, weights and skinning (docs/method.md §2)
 #include "model/build.hpp"
 #include "model/lbs.hpp"
 #include "model/mesh.hpp"
@@ -22,7 +24,7 @@
 #include "model/triangulate.hpp"
 #include "model/weights.hpp"
 
-// render: P(Θ) with the inverse map (SPEC §1), contact sheets
+// render: P(Θ) with the inverse map (docs/method.md §2), contact sheets
 #include "render/contact_sheet.hpp"
 #include "render/rasterize.hpp"
 
@@ -32,7 +34,7 @@
 #include "solve/loss.hpp"
 #include "solve/problem.hpp"
 
-// energy: the terms of the dense registration (SPEC §2.2)
+// energy: the terms of the dense registration (docs/method.md §3)
 #include "energy/arap.hpp"
 #include "energy/chained_cost.hpp"
 #include "energy/color.hpp"
@@ -40,19 +42,19 @@
 #include "energy/joint.hpp"
 #include "energy/skinned_point.hpp"
 
-// match: keypoints, descriptors, KD-tree matching and voting (SPEC §2.1)
+// match: keypoints, descriptors, KD-tree matching and voting (docs/method.md §5)
 #include "match/descriptors.hpp"
 #include "match/keypoints.hpp"
 #include "match/nearest.hpp"
 #include "match/voting.hpp"
 
-// segment: max-flow, α-expansion, layer segmentation, soft masks (SPEC §2.3–2.4)
+// segment: max-flow, α-expansion, layer segmentation, soft masks (docs/method.md §6)
 #include "segment/alpha_expansion.hpp"
 #include "segment/layers.hpp"
 #include "segment/maxflow.hpp"
 #include "segment/soft_masks.hpp"
 
-// fit: registration of a puppet to a frame (SPEC §2), many frames as one job (SPEC §3)
+// fit: registration of a puppet to a frame (docs/method.md §7), many frames as one job (docs/method.md §8)
 #include "fit/bare_pixels.hpp"
 #include "fit/baselines.hpp"
 #include "fit/capture.hpp"
@@ -61,12 +63,12 @@
 #include "fit/target_frame.hpp"
 #include "fit/texture_completion.hpp"
 
-// apps: in-betweens, motion transfer, edit propagation (SPEC §4)
+// apps: in-betweens, motion transfer, edit propagation (docs/method.md §9)
 #include "apps/animate.hpp"
 #include "apps/propagate.hpp"
 #include "apps/retarget.hpp"
 
-// io: puppet folders, images, poses, video frames, GIFs and videos, timing and retarget maps (SPEC §6, §7)
+// io: puppet folders, images, poses, video frames, GIFs and videos, timing and retarget maps (docs/method.md §10)
 #include "io/frame_io.hpp"
 #include "io/gif.hpp"
 #include "io/image_io.hpp"

@@ -8,6 +8,15 @@
 /// Umbrella header: the whole toolkit, stage by stage. It is also the root of
 /// the generated single header (tools/amalgamate).
 
+// ---- begin lpuppet/version.hpp ----
+/// @file version.hpp
+/// The library's version (CMakeLists.txt reads it from here).
+#define LPUPPET_VERSION_MAJOR 0
+#define LPUPPET_VERSION_MINOR 2
+#define LPUPPET_VERSION_PATCH 0
+#define LPUPPET_VERSION "0.2.0"
+// ---- end lpuppet/version.hpp ----
+
 // core: dual numbers, images, geometry, errors, threads
 // ---- begin lpuppet/core/dual.hpp ----
 /// @file dual.hpp
@@ -326,13 +335,13 @@ class Error : public std::runtime_error {
 /// @file image.hpp
 /// A plain row-major image with interleaved channels, and bilinear sampling
 /// templated on the scalar so that dual numbers carry sub-pixel derivatives.
-/// Coordinates: integer (x, y) at pixel centres, x right, y down (SPEC §1).
+/// Coordinates: integer (x, y) at pixel centres, x right, y down (docs/method.md §2).
 #include <cstdint>
 
 // ---- begin lpuppet/core/geometry.hpp ----
 /// @file geometry.hpp
 /// 2-D rotations and points, templated on the scalar. R(θ) = [cos −sin; sin cos]
-/// applied to (x, y) with y down: a positive θ turns clockwise on screen (SPEC §1).
+/// applied to (x, y) with y down: a positive θ turns clockwise on screen (docs/method.md §2).
 
 namespace lpuppet {
 
@@ -396,7 +405,7 @@ struct Image {
 };
 
 using ImageF = Image<float>;         ///< colours in [0, 1]
-using Mask = Image<std::uint8_t>;    ///< 0..255; opaque where >= 128 (SPEC §1)
+using Mask = Image<std::uint8_t>;    ///< 0..255; opaque where >= 128 (docs/method.md §2)
 using LabelImage = Image<int>;       ///< per-pixel index, -1 for none
 
 
@@ -428,7 +437,7 @@ void sample_bilinear(const Image<P>& img, const S& x, const S& y, S* out) {
   }
 }
 
-/// Whether a mask pixel is opaque (alpha >= 128, SPEC §1).
+/// Whether a mask pixel is opaque (alpha >= 128, docs/method.md §2).
 inline bool opaque(const Mask& alpha, int x, int y) { return alpha(x, y) >= 128; }
 
 /// The mean position of the opaque pixels of a mask (>= 128), looking at every
@@ -571,16 +580,16 @@ void parallel_for_chunks(int chunks, int threads, Body&& body) {
 }  // namespace lpuppet
 // ---- end lpuppet/core/parallel.hpp ----
 
-// model: the puppet, its meshes, weights and skinning (SPEC §1)
+// model: the puppet, its meshes, weights and skinning (docs/method.md §2)
 // ---- begin lpuppet/model/build.hpp ----
 /// @file build.hpp
 /// Builds what a puppet derives from its layers: per layer a mesh over the
 /// opaque pixels plus margin (handles as vertices), skinning weights (one
 /// handle: rigid; several: bounded biharmonic weights), and the centroid of
-/// the global scale (SPEC §1).
+/// the global scale (docs/method.md §2).
 // ---- begin lpuppet/model/puppet.hpp ----
 /// @file puppet.hpp
-/// The puppet (SPEC §1): a tree of layers, each with texture and alpha in
+/// The puppet (docs/method.md §2): a tree of layers, each with texture and alpha in
 /// reference-frame pixels, a depth (smaller is nearer), handles, joints to its
 /// parent, a mesh and skinning weights.
 
@@ -628,11 +637,11 @@ inline double distance2_to_triangle(const Vec2d& p, const Vec2d& a, const Vec2d&
 struct MeshPoint {
   int face = -1;
   Eigen::Vector3d bary = Eigen::Vector3d::Zero();
-  bool inside = false;  ///< false: the affine extension of the nearest face (SPEC §1)
+  bool inside = false;  ///< false: the affine extension of the nearest face (docs/method.md §2)
 };
 
 /// Point location by a uniform grid over face bounding boxes. For a point off
-/// the mesh, the nearest face (SPEC §1: its affine extension).
+/// the mesh, the nearest face (docs/method.md §2: its affine extension).
 class MeshLocator {
  public:
   MeshLocator() = default;
@@ -747,7 +756,7 @@ struct Layer {
 
   Mesh mesh;                      ///< covers the opaque pixels plus a transparent margin
   std::vector<int> handle_vertex; ///< mesh vertex of each handle
-  Eigen::MatrixXd weights;        ///< #V by #handles, rows sum to one (BBW, SPEC §1)
+  Eigen::MatrixXd weights;        ///< #V by #handles, rows sum to one (BBW, docs/method.md §2)
 
   int handle_count() const { return static_cast<int>(handles.size()); }
   int parameter_count() const { return 3 * handle_count(); }
@@ -757,7 +766,7 @@ struct Puppet {
   int width = 0;                  ///< reference frame size
   int height = 0;
   std::vector<Layer> layers;
-  Vec2d centroid = Vec2d::Zero(); ///< centre of the global scale (SPEC §1)
+  Vec2d centroid = Vec2d::Zero(); ///< centre of the global scale (docs/method.md §2)
 
   int layer_count() const { return static_cast<int>(layers.size()); }
   int find_layer(const std::string& name) const {
@@ -808,7 +817,7 @@ inline Vec2d opaque_centroid(const Puppet& p) {
 // ---- end lpuppet/model/puppet.hpp ----
 // ---- begin lpuppet/model/triangulate.hpp ----
 /// @file triangulate.hpp
-/// Self-written layer mesher (SPEC §1 "Meshing"): the opaque pixels dilated by
+/// Self-written layer mesher (docs/method.md §2 "Meshing"): the opaque pixels dilated by
 /// a margin, the region's boundary traced (marching squares) and simplified
 /// (Douglas–Peucker), then Ruppert's Delaunay refinement of that PSLG:
 /// Bowyer–Watson insertion, encroached subsegments split (concentric shells
@@ -823,7 +832,7 @@ namespace lpuppet {
 
 struct TriangulateOptions {
   /// transparent margin around the opaque pixels: fraction of the layer's
-  /// opaque bounding-box diagonal (SPEC §1); at least 3 px
+  /// opaque bounding-box diagonal (docs/method.md §2); at least 3 px
   double margin = 0.10;
   double max_edge = 0;    ///< longest edge, pixels; 0 = automatic: diagonal / 25 clamped to [4, 30]
   /// degrees; Ruppert's guarantee is about 20.7°, in practice up to about 33°
@@ -868,7 +877,7 @@ inline MeshQuality mesh_quality(const Mesh& mesh) {
 /// The region a layer's mesh covers: opaque pixels dilated by `radius`
 /// (Euclidean distance between pixel centres), then closed by a disc of
 /// radius `closing` (fills gaps and holes narrower than about 2·closing),
-/// clipped to the image (SPEC §1: the margin is where the texture can grow).
+/// clipped to the image (docs/method.md §2: the margin is where the texture can grow).
 /// @param alpha    W by H, channel 0; opaque where >= 128
 /// @param radius   dilation radius, pixels
 /// @param closing  closing radius, pixels (0: none)
@@ -1862,7 +1871,7 @@ inline RefineReport refine_delaunay(const Eigen::MatrixX2d& V, const Eigen::Matr
   return report;
 }
 
-/// Meshes a layer (SPEC §1): the region is its opaque pixels dilated by the
+/// Meshes a layer (docs/method.md §2): the region is its opaque pixels dilated by the
 /// margin (at least 3 px, so every opaque pixel square is covered), closed by
 /// a 2-px disc and clipped to the image; its boundary loops are simplified to
 /// 0.6 px and refined to the minimum angle and edge length. Holes and several
@@ -1922,7 +1931,7 @@ inline void triangulate_layer(const Mask& alpha, const std::vector<Vec2d>& point
 // ---- end lpuppet/model/triangulate.hpp ----
 // ---- begin lpuppet/model/weights.hpp ----
 /// @file weights.hpp
-/// Skinning weights of a layer (SPEC §1): bounded biharmonic weights
+/// Skinning weights of a layer (docs/method.md §2): bounded biharmonic weights
 /// (Jacobson, Baran, Popović, Sorkine: "Bounded Biharmonic Weights for
 /// Real-Time Deformation", SIGGRAPH 2011) on a 2-D triangle mesh, with the
 /// cotangent Laplacian and lumped mass they are built from. libigl layout:
@@ -2131,7 +2140,7 @@ inline bool bounded_qp(const Eigen::SparseMatrix<double>& K, const Eigen::Vector
 
 }  // namespace bbw_detail
 
-/// Bounded biharmonic weights (Jacobson et al. 2011; SPEC §1): for each handle i,
+/// Bounded biharmonic weights (Jacobson et al. 2011; docs/method.md §2): for each handle i,
 /// w_i minimises ½ wᵀ L M⁻¹ L w (L: cotangent_laplacian, M: lumped_mass) subject
 /// to w_i(h_j) = δ_ij and 0 ≤ w_i ≤ 1, by an active-set QP warm-started from the
 /// unconstrained biharmonic solution; then every row is normalised to sum to one.
@@ -2274,7 +2283,7 @@ bool bounded_biharmonic_weights(const Eigen::MatrixBase<DV>& V, const Eigen::Mat
     for (int k = 0; k < nf; ++k) W(free_vertex[k], i) = x(k);
   }
 
-  // Partition of unity (SPEC §1: normalised after the QP). A row clamped to all
+  // Partition of unity (docs/method.md §2: normalised after the QP). A row clamped to all
   // zeros (not seen in practice) falls back to the nearest handle of its component.
   for (int k = 0; k < nf; ++k) {
     const int v = free_vertex[k];
@@ -2324,14 +2333,14 @@ inline void build_puppet(Puppet& puppet, const BuildOptions& options = {}) {
 // ---- end lpuppet/model/build.hpp ----
 // ---- begin lpuppet/model/lbs.hpp ----
 /// @file lbs.hpp
-/// Linear blend skinning P(Θ, x) (SPEC §1), templated on the scalar so that
+/// Linear blend skinning P(Θ, x) (docs/method.md §2), templated on the scalar so that
 /// dual numbers flow through it:
 ///   T_i(x) = R(θ_i)(x − h_i) + h_i + t_i,   x' = Σ_i w_i(x) T_i(x),
 /// then the global scale x'' = c + s (x' − c).
 
 // ---- begin lpuppet/model/pose.hpp ----
 /// @file pose.hpp
-/// Θ: per layer, [θ, tx, ty] for each handle (SPEC §1), and the global scale s.
+/// Θ: per layer, [θ, tx, ty] for each handle (docs/method.md §2), and the global scale s.
 
 
 namespace lpuppet {
@@ -2434,7 +2443,7 @@ inline std::vector<Eigen::MatrixX2d> posed_vertices(const Puppet& puppet, const 
 }  // namespace lpuppet
 // ---- end lpuppet/model/lbs.hpp ----
 
-// render: P(Θ) with the inverse map (SPEC §1), contact sheets
+// render: P(Θ) with the inverse map (docs/method.md §2), contact sheets
 // ---- begin lpuppet/render/contact_sheet.hpp ----
 /// @file contact_sheet.hpp
 /// A contact sheet: frames side by side in rows, as an animator lays out the
@@ -2548,7 +2557,7 @@ inline ImageF contact_sheet(const std::vector<SheetFrame>& frames, const Contact
 // ---- end lpuppet/render/contact_sheet.hpp ----
 // ---- begin lpuppet/render/rasterize.hpp ----
 /// @file rasterize.hpp
-/// Rendering P(Θ) (SPEC §1): layers rasterised from back (largest depth) to
+/// Rendering P(Θ) (docs/method.md §2): layers rasterised from back (largest depth) to
 /// front, texture-mapped through the rest/deformed vertex pairs and
 /// alpha-composited. Alongside the colour a rendering holds, per output pixel,
 /// the visible layer and its reference point (the inverse map P⁻¹).
@@ -3608,17 +3617,17 @@ inline SolverSummary solve(const SolverOptions& options, Problem& problem) {
 }  // namespace lpuppet
 // ---- end lpuppet/solve/levenberg_marquardt.hpp ----
 
-// energy: the terms of the dense registration (SPEC §2.2)
+// energy: the terms of the dense registration (docs/method.md §3)
 // ---- begin lpuppet/energy/arap.hpp ----
 /// @file arap.hpp
-/// E_arap (paper Eq. 10, SPEC §2.2): per face f of a layer, with λ, γ the
+/// E_arap (paper Eq. 10, docs/method.md §3): per face f of a layer, with λ, γ the
 /// singular values of its 2×2 deformation gradient F,
 ///   E_f = λ² + λ⁻² + γ² + γ⁻² = ‖F‖² (1 + 1/det(F)²),
 /// minimal (= 4) exactly for rotations, infinite for an inverted face.
 /// Without an SVD it splits into three squares (F = [a b; c d], J = det F > 0):
 ///   E_f − 4 = ((a − d)² + (b + c)²)(1 + 1/J²) + 2 (√J − 1/√J)²,
 /// the residuals a least-squares solver needs. The term is the rest-area
-/// weighted mean over the faces [choice, SPEC §2.2].
+/// weighted mean over the faces [choice, docs/method.md §3].
 #include <Eigen/LU>
 
 // ---- begin lpuppet/energy/chained_cost.hpp ----
@@ -3636,7 +3645,7 @@ inline SolverSummary solve(const SolverOptions& options, Problem& problem) {
 
 // ---- begin lpuppet/energy/skinned_point.hpp ----
 /// @file skinned_point.hpp
-/// A reference point of a layer, followed through LBS (SPEC §1): its blended
+/// A reference point of a layer, followed through LBS (docs/method.md §2): its blended
 /// handle weights, so that P(Θ, x) = Σ_i w_i(x) T_i(x) and the local angle
 /// Σ_i w_i(x) θ_i can be evaluated with their derivatives.
 
@@ -3652,7 +3661,7 @@ struct SkinnedPoint {
 };
 
 /// The skinned point of a layer at reference position x (located on its mesh;
-/// off the mesh: the affine extension of the nearest face, SPEC §1).
+/// off the mesh: the affine extension of the nearest face, docs/method.md §2).
 inline SkinnedPoint make_skinned_point(const Layer& layer, const MeshLocator& locator, const Vec2d& x,
                                        int block = 0, bool scaled = true) {
   SkinnedPoint p;
@@ -4171,7 +4180,7 @@ inline void add_arap_residuals(Problem& problem, const Layer& layer, double* par
 // ---- end lpuppet/energy/arap.hpp ----
 // ---- begin lpuppet/energy/color.hpp ----
 /// @file color.hpp
-/// E_color (paper Eq. 8, SPEC §2.2): over the opaque reference pixels x of a
+/// E_color (paper Eq. 8, docs/method.md §3): over the opaque reference pixels x of a
 /// layer visible in the current render,
 ///   E_pixel = m ‖I_l(x) − f(P(Θ, x))‖² / 3 + (1 − m),
 /// m the target mask at P(Θ, x) (bilinear), colours in [0, 1], E_pixel = 0
@@ -4234,7 +4243,7 @@ struct ColorElement {
   }
 };
 
-/// E_pixel exactly as SPEC §2.2 writes it.
+/// E_pixel exactly as docs/method.md §3 writes it.
 inline double color_pixel_energy(const ColorTarget& t, int level, const std::array<float, 3>& colour, const Vec2d& p) {
   if (!(p.x() >= -0.5 && p.y() >= -0.5 && p.x() <= t.width() - 0.5 && p.y() <= t.height() - 0.5)) return 0.0;
   double f[3], m;
@@ -4255,7 +4264,7 @@ inline std::vector<Vec2d> opaque_pixels(const Layer& layer) {
 }
 
 /// The opaque reference pixels of layer l that are visible in a rendering of
-/// the puppet at `pose` (SPEC §2.2: hidden pixels are skipped).
+/// the puppet at `pose` (docs/method.md §3: hidden pixels are skipped).
 inline std::vector<Vec2d> visible_reference_pixels(const Puppet& puppet, const Pose& pose, int l,
                                                    const Rendering& rendering, const MeshLocator& locator) {
   std::vector<Vec2d> out;
@@ -4397,8 +4406,8 @@ inline void add_color_residuals(Problem& problem, const Puppet& puppet, int l, c
 // ---- end lpuppet/energy/color.hpp ----
 // ---- begin lpuppet/energy/correspondence.hpp ----
 /// @file correspondence.hpp
-/// E_corrs (SPEC §2.2): Σ_q ω(q, corr q) ‖P(Θ, q) − corr(q)‖², q reference
-/// points of the layer, P including the global scale (SPEC §1); the mean over
+/// E_corrs (docs/method.md §3): Σ_q ω(q, corr q) ‖P(Θ, q) − corr(q)‖², q reference
+/// points of the layer, P including the global scale (docs/method.md §2); the mean over
 /// the correspondences.
 
 
@@ -4441,7 +4450,7 @@ inline double correspondence_energy(const Puppet& puppet, const Pose& pose, cons
   return sum / static_cast<double>(corrs.size());
 }
 
-/// Adds the share of τ_corrs E_corrs (the mean over all `corrs`, SPEC §2.2) that the correspondences of one layer carry.
+/// Adds the share of τ_corrs E_corrs (the mean over all `corrs`, docs/method.md §3) that the correspondences of one layer carry.
 /// @param scale  the global scale's parameter block (1 value), or null to keep s = 1
 inline void add_correspondence_residuals(Problem& problem, const Puppet& puppet, int layer, const MeshLocator& locator,
                                          double* params, double* scale, const std::vector<Correspondence>& corrs,
@@ -4475,7 +4484,7 @@ inline void add_correspondence_residuals(Problem& problem, const Puppet& puppet,
 // ---- end lpuppet/energy/correspondence.hpp ----
 // ---- begin lpuppet/energy/joint.hpp ----
 /// @file joint.hpp
-/// E_joint (SPEC §2.2): for each joint j of a layer to its parent,
+/// E_joint (docs/method.md §3): for each joint j of a layer to its parent,
 /// ‖P_parent(Θ, j) − P_child(Θ, j)‖²; for a welded joint the compared vectors
 /// are [x, y, r·θ], θ the local rotation of each skinned layer at the joint
 /// (Σ_i w_i(j) θ_i) and r = 10 % of the child's bounding-box diagonal [choice].
@@ -4570,10 +4579,10 @@ inline void add_joint_residuals(Problem& problem, const Puppet& puppet, int chil
 }  // namespace lpuppet
 // ---- end lpuppet/energy/joint.hpp ----
 
-// match: keypoints, descriptors, KD-tree matching and voting (SPEC §2.1)
+// match: keypoints, descriptors, KD-tree matching and voting (docs/method.md §5)
 // ---- begin lpuppet/match/descriptors.hpp ----
 /// @file descriptors.hpp
-/// Keypoint descriptors of the sparse correspondence stage (SPEC §2.1, paper
+/// Keypoint descriptors of the sparse correspondence stage (docs/method.md §5, paper
 /// §4.1), one row per keypoint, concatenated in this order:
 ///
 /// | columns   | part | size |
@@ -4590,13 +4599,13 @@ inline void add_joint_residuals(Problem& problem, const Puppet& puppet, int chil
 
 // ---- begin lpuppet/match/keypoints.hpp ----
 /// @file keypoints.hpp
-/// Keypoints of the sparse correspondence stage (SPEC §2.1, paper §4.1):
+/// Keypoints of the sparse correspondence stage (docs/method.md §5, paper §4.1):
 /// Harris corners, DoG blobs and uniform samples along Canny edges, on the
 /// character only, at most about 500 per image spread evenly, each with an
 /// orientation from the dominant gradient direction around it (as SIFT does).
 ///
 /// Every length is a fraction of the character's size `D`, the diagonal of
-/// the bounding box of its opaque pixels [choice, SPEC §2.1], so that the
+/// the bounding box of its opaque pixels [choice, docs/method.md §5], so that the
 /// detector behaves the same on a character drawn at any size.
 ///
 /// Images are composited over a background grey level (white by default, as
@@ -4631,7 +4640,7 @@ struct KeypointOptions {
   /// cropped for speed, fraction of D (at least 8 px).
   double crop_margin = 0.05;
 
-  // --- selection (SPEC §2.1: "at most about 500 per image spread evenly")
+  // --- selection (docs/method.md §5: "at most about 500 per image spread evenly")
   int max_keypoints = 500;             ///< at most this many keypoints
   double min_spacing = 0.012;          ///< smallest distance between two keypoints, fraction of D
   bool corners = true;                 ///< detect Harris corners
@@ -4672,7 +4681,7 @@ struct CharacterImage {
   cv::Mat rgb;                         ///< h by w CV_32FC3, straight RGB in [0, 1]
   cv::Mat gray;                        ///< h by w CV_32F, luminance composited over the background
   cv::Mat gray8;                       ///< the same in CV_8U
-  cv::Mat opaque;                      ///< h by w CV_8U, 255 where alpha >= 128 (SPEC §1)
+  cv::Mat opaque;                      ///< h by w CV_8U, 255 where alpha >= 128 (docs/method.md §2)
   cv::Mat edges;                       ///< h by w CV_8U, 255 on Canny edges and the alpha outline
   std::vector<cv::Point> edge_points;  ///< the edge pixels (crop coordinates), in raster order
   double diagonal = 0;                 ///< D in pixels
@@ -5054,12 +5063,12 @@ inline std::vector<Keypoint> detect_keypoints(const ImageF& rgb, const Mask& mas
 namespace lpuppet {
 
 struct DescriptorOptions {
-  // --- colour histogram (SPEC §2.1: 32 bins × 3 channels in a disc of 0.04 D)
+  // --- colour histogram (docs/method.md §5: 32 bins × 3 channels in a disc of 0.04 D)
   double color_radius = 0.04;   ///< disc radius, fraction of D
   int color_bins = 32;          ///< bins per channel
-  // --- SIFT (SPEC §2.1: "SIFT window about the same" as the colour disc)
+  // --- SIFT (docs/method.md §5: "SIFT window about the same" as the colour disc)
   double sift_radius = 0.04;    ///< radius of SIFT's sampling window, fraction of D
-  // --- shape context (SPEC §2.1: 6 radius × 12 angle bins, 0.01 D to 0.12 D, log-spaced)
+  // --- shape context (docs/method.md §5: 6 radius × 12 angle bins, 0.01 D to 0.12 D, log-spaced)
   double shape_inner = 0.01;    ///< inner radius, fraction of D
   double shape_outer = 0.12;    ///< outer radius, fraction of D
   int shape_rings = 6;
@@ -5162,12 +5171,17 @@ inline Eigen::MatrixXf sift_descriptors(const CharacterImage& img, const std::ve
   // [choice] At least 1.5: cv::SIFT (OpenCV 4.6) corrupts the heap on windows
   // of about a pixel (measured: size 0.85, a puppet fitted far off shrunk to
   // 87×103 px); at most the crop's size.
-  const double largest = std::max(1, std::max(img.gray8.cols, img.gray8.rows));
+  // It also corrupts the heap on images of a few pixels (3x3): a crop smaller
+  // than 32 px on a side is padded (edge pixels repeated) before it is given.
+  const int pad = std::min(img.gray8.cols, img.gray8.rows) < 32 ? 16 : 0;
+  cv::Mat gray = img.gray8;
+  if (pad > 0) cv::copyMakeBorder(img.gray8, gray, pad, pad, pad, pad, cv::BORDER_REPLICATE);
+  const double largest = std::max(1.5, double(std::max(img.gray8.cols, img.gray8.rows)));
   const float size = static_cast<float>(std::clamp(o.sift_radius * img.diagonal / 5.3033, 1.5, largest));
   std::vector<cv::KeyPoint> kp;
   kp.reserve(keypoints.size());
   for (const Keypoint& k : keypoints) {
-    const Vec2d q = img.to_crop(k.pos);
+    const Vec2d q = img.to_crop(k.pos) + Vec2d(pad, pad);
     double deg = k.angle * rad_to_deg;
     deg = std::fmod(deg, 360.0);
     if (deg < 0) deg += 360.0;
@@ -5176,7 +5190,7 @@ inline Eigen::MatrixXf sift_descriptors(const CharacterImage& img, const std::ve
   }
   cv::Mat desc;
   cv::Ptr<cv::SIFT> sift = cv::SIFT::create(0, 1);  // one layer per octave: octave 0 only is built
-  sift->compute(img.gray8, kp, desc);
+  sift->compute(gray, kp, desc);
   if (desc.rows != K || desc.cols != sift_size || desc.type() != CV_32F)
     throw Error("", "descriptors: cv::SIFT returned an unexpected descriptor matrix");
   for (int k = 0; k < K; ++k) {
@@ -5366,7 +5380,7 @@ inline DescriptorNormalization descriptor_statistics(const std::vector<const Eig
 }
 
 /// Normalises every column to zero mean and unit variance over all the sets
-/// jointly (SPEC §2.1: "over all images in the analysis"), in place.
+/// jointly (docs/method.md §5: "over all images in the analysis"), in place.
 /// @param sets  #K_i by #columns descriptor matrices
 /// @return the statistics used (to normalise further sets the same way)
 inline DescriptorNormalization normalize_jointly(const std::vector<Eigen::MatrixXf*>& sets) {
@@ -5380,7 +5394,7 @@ inline DescriptorNormalization normalize_jointly(const std::vector<Eigen::Matrix
 // ---- end lpuppet/match/descriptors.hpp ----
 // ---- begin lpuppet/match/nearest.hpp ----
 /// @file nearest.hpp
-/// Nearest neighbours in descriptor space (SPEC §2.1): the K nearest target
+/// Nearest neighbours in descriptor space (docs/method.md §5): the K nearest target
 /// keypoints N(q) of every reference keypoint and the mutual nearest
 /// neighbours, with nanoflann KD-trees.
 ///
@@ -5816,7 +5830,7 @@ inline Neighbors knn_brute_force(const Eigen::MatrixXf& data, const Eigen::Matri
   return out;
 }
 
-/// What the voting needs from descriptor space (SPEC §2.1).
+/// What the voting needs from descriptor space (docs/method.md §5).
 struct NearestSets {
   Neighbors forward;                       ///< #ref by K: N(q), the K nearest targets of each reference keypoint
   std::vector<std::pair<int, int>> mutual; ///< (reference, target) mutual nearest neighbours, by reference index
@@ -5935,7 +5949,7 @@ inline NearestSets nearest_sets_brute_force(const Eigen::MatrixXf& ref, const Ei
 // ---- end lpuppet/match/nearest.hpp ----
 // ---- begin lpuppet/match/voting.hpp ----
 /// @file voting.hpp
-/// Correspondence voting (SPEC §2.1, paper §4.1 and Algorithm 1, after
+/// Correspondence voting (docs/method.md §5, paper §4.1 and Algorithm 1, after
 /// Lipman & Funkhouser 2009): similarity transforms proposed by random pairs
 /// of mutual nearest neighbours vote for every compatible pair they align.
 ///
@@ -5970,7 +5984,7 @@ namespace lpuppet {
 
 /// The score w_T of a round (MatchOptions::score).
 enum class VoteScore {
-  /// SPEC §2.1 / paper eq. 4 literally: w_T = exp(−D_I²/σ_I²) · exp(−D_F²/σ_F²).
+  /// docs/method.md §5 / paper eq. 4 literally: w_T = exp(−D_I²/σ_I²) · exp(−D_F²/σ_F²).
   /// As D_I averages over every pair within δu, a transform that aligns
   /// nothing but its own quadruplet (D_I = 0) outscores one that aligns a
   /// whole body part (D_I ≈ 3–4 σ_I with dense keypoints) by orders of
@@ -5985,7 +5999,7 @@ enum class VoteScore {
 
 /// What a round adds to ω(q,p) (MatchOptions::kernel), times w_T.
 enum class VoteKernel {
-  /// SPEC §2.1 step 5 literally: w_I(q,p), flat (= 1) up to δl = 2 % D.
+  /// docs/method.md §5 step 5 literally: w_I(q,p), flat (= 1) up to δl = 2 % D.
   paper,
   /// [choice] w_I(q,p) · exp(−‖Tq − p‖²/σ_I²): among compatible targets within
   /// δl of Tq the nearest gets the vote, so that corr(q) is precise to about
@@ -5994,14 +6008,14 @@ enum class VoteKernel {
 };
 
 struct MatchOptions {
-  int K = 5;                      ///< |N(q)|, compatible targets per reference keypoint (SPEC §2.1 [choice])
-  int rounds = 8000;              ///< votes cast (SPEC §2.1, paper §4.1)
+  int K = 5;                      ///< |N(q)|, compatible targets per reference keypoint (docs/method.md §5 [choice])
+  int rounds = 8000;              ///< votes cast (docs/method.md §5, paper §4.1)
   double delta_lower = 0.02;      ///< δl, fraction of D
   double delta_upper = 0.10;      ///< δu, fraction of D
   double sigma_I = 0.01;          ///< σ_I, fraction of D
   double sigma_F2_per_dim = 0.1;  ///< σ_F² = sigma_F2_per_dim · dim F (29.8 for 298 dimensions)
-  VoteScore score = VoteScore::aligned_fraction;  ///< w_T [choice; VoteScore::paper is SPEC's eq. 4]
-  VoteKernel kernel = VoteKernel::sharpened;      ///< per-pair vote [choice; VoteKernel::paper is SPEC's]
+  VoteScore score = VoteScore::aligned_fraction;  ///< w_T [choice; VoteScore::paper is the paper's Eq. 4]
+  VoteKernel kernel = VoteKernel::sharpened;      ///< per-pair vote [choice; VoteKernel::paper is the paper's]
   std::uint64_t seed = 0;         ///< seed of the random draws
   int blocks = 16;                ///< fixed blocks of rounds, each with its own generator
   int threads = 1;                ///< threads the blocks run on (does not change the result)
@@ -6011,7 +6025,7 @@ struct MatchOptions {
   bool vote_per_layer = true;
   NearestOptions nearest;         ///< descriptor-space search
 
-  /// SPEC §2.1 word for word (eq. 4 and step 5 as written).
+  /// docs/method.md §5 word for word (eq. 4 and step 5 as written).
   static MatchOptions paper() {
     MatchOptions o;
     o.score = VoteScore::paper;
@@ -6020,7 +6034,7 @@ struct MatchOptions {
   }
 };
 
-/// Restriction of matching to layers (SPEC §2.1, from the second iteration
+/// Restriction of matching to layers (docs/method.md §5, from the second iteration
 /// on): reference keypoints of layer l are matched only to target keypoints
 /// inside the soft mask of layer l.
 struct LayerRestriction {
@@ -6260,7 +6274,7 @@ inline void finish_result(MatchResult& m) {
 }  // namespace match
 }  // namespace detail
 
-/// Sparse correspondence between two keypoint sets (SPEC §2.1): compatible
+/// Sparse correspondence between two keypoint sets (docs/method.md §5): compatible
 /// sets N(q) and mutual nearest neighbours in descriptor space (nearest.hpp),
 /// then voting.
 /// @param ref       #R reference keypoints
@@ -6447,7 +6461,7 @@ inline ImageMatch match_images(const ImageF& ref_rgb, const Mask& ref_mask, cons
 }  // namespace lpuppet
 // ---- end lpuppet/match/voting.hpp ----
 
-// segment: max-flow, α-expansion, layer segmentation, soft masks (SPEC §2.3–2.4)
+// segment: max-flow, α-expansion, layer segmentation, soft masks (docs/method.md §6)
 // ---- begin lpuppet/segment/alpha_expansion.hpp ----
 /// @file alpha_expansion.hpp
 /// Multi-label energy minimisation by α-expansion (Boykov, Veksler & Zabih,
@@ -7710,7 +7724,7 @@ inline std::vector<std::uint8_t> boundary_band(int nodes, const std::vector<int>
 // ---- begin lpuppet/segment/layers.hpp ----
 /// @file layers.hpp
 /// Hard segmentation of a target frame into the layers of a registered
-/// puppet (paper §4.3, Eq. 11–14; SPEC §2.3): per layer a colour difference
+/// puppet (paper §4.3, Eq. 11–14; docs/method.md §6): per layer a colour difference
 /// and confidence (Eq. 12), a front-to-back unary cost (Eq. 11), a pairwise
 /// term over all pixel pairs within 3 px that makes cuts cheap across colour
 /// edges and contours (Eq. 13), and the energy of Eq. 14 minimised by
@@ -7730,14 +7744,14 @@ inline std::vector<std::uint8_t> boundary_band(int nodes, const std::vector<int>
 /// favours the nearer layer), and thin slivers of layers behind, which show
 /// little but their outline, of the same colour as the front layer's (the
 /// smallest back layers: IoU 0.77–0.82). Those slivers are lost to the
-/// pairwise term at SPEC §2.3's w_pair = 7 (no colour edge separates two
+/// pairwise term at docs/method.md §6's w_pair = 7 (no colour edge separates two
 /// outlines of one colour; see LayerSegmentationOptions::w_pair): with
 /// w_pair = 1 they reach 0.93. The pairwise term helps when the
 /// registration is off (outline pixels 0.74 right instead of 0.65 at
 /// 3 px / 2° off); its contour factor does not help on these characters.
 /// About 30 ms on one core for 300×400 px and 8 layers.
 ///
-/// Conventions (SPEC §1): pixel centres at integer coordinates, colours in
+/// Conventions (docs/method.md §2): pixel centres at integer coordinates, colours in
 /// [0, 1], a layer's reference points are its opaque pixels (alpha ≥ 128),
 /// P(Θ, q) is the barycentric interpolation of the skinned mesh vertices
 /// (global scale included), smaller depth is nearer the viewer.
@@ -7746,7 +7760,7 @@ inline std::vector<std::uint8_t> boundary_band(int nodes, const std::vector<int>
 
 namespace lpuppet {
 
-/// Every constant of SPEC §2.3, with its default and the equation it is from.
+/// Every constant of docs/method.md §6, with its default and the equation it is from.
 struct LayerSegmentationOptions {
   // --- Eq. 12: difference and confidence --------------------------------
   /// n: a reference point of layer l counts for target pixel p when it lands
@@ -7757,7 +7771,7 @@ struct LayerSegmentationOptions {
   /// on the offset (dx, dy) from p of each point and empty of the window: the
   /// points that land at p count most ("p and its immediate surroundings",
   /// paper §4.3). 0 (or less): every point of the window alike, the mean of
-  /// SPEC §2.3. With the plain mean a front layer (Eq. 11) takes the pixels
+  /// docs/method.md §6. With the plain mean a front layer (Eq. 11) takes the pixels
   /// of a layer behind it within about a pixel of its edge, and the thin
   /// slivers a back layer shows beside it. Measured at the true pose
   /// (tests/segment): pixel accuracy 0.985 → 0.989, the IoU of the smallest
@@ -7770,7 +7784,7 @@ struct LayerSegmentationOptions {
   /// receive a maximum difference penalty"] A character pixel of the target
   /// that the posed opaque part of layer l does not cover counts, in the
   /// windows around it, as one point of l with the maximum difference 1.
-  /// Without it (the plain mean of SPEC §2.3) a layer is fully confident up
+  /// Without it (the plain mean of docs/method.md §6) a layer is fully confident up
   /// to n px outside its region, and the front-to-back unary (Eq. 11) lets a
   /// front layer bleed n px into the layers behind it (measured: pixel
   /// accuracy 0.88 instead of 0.985 at the true pose, tests/segment/layers.cpp).
@@ -7783,7 +7797,7 @@ struct LayerSegmentationOptions {
   bool front_priority = true;
 
   // --- Eq. 13: pairwise ---------------------------------------------------
-  /// w_pair (SPEC §2.3: 7). It decides the thin slivers a layer behind shows
+  /// w_pair (docs/method.md §6: 7). It decides the thin slivers a layer behind shows
   /// beside the one in front, mostly its outline, of the front layer's
   /// outline colour: a cut through flat colour costs about 5 a pixel of its
   /// length at 7, while the unary gains at most w_unary a pixel, so the front
@@ -7803,15 +7817,15 @@ struct LayerSegmentationOptions {
   /// graph (0: none; the pairs at 3 px weigh w_pair e⁻⁹, about 1e-4 w_pair).
   double min_pair_weight = 0.0;
 
-  // --- C, the contour probability of Eq. 13 (SPEC §2.3) -------------------
+  // --- C, the contour probability of Eq. 13 (docs/method.md §6) -------------------
   /// Canny (Canny 1986) hysteresis thresholds: these percentiles of the L2
   /// Sobel gradient magnitude of the 8-bit colour target (strongest channel)
   /// over its character pixels where the gradient is non-zero [choice].
   double canny_low_percentile = 0.5;
   double canny_high_percentile = 0.8;
-  double contour_blur = 1.0;  ///< σ of the Gaussian blur of the edge map, px (SPEC: 1 px)
+  double contour_blur = 1.0;  ///< σ of the Gaussian blur of the edge map, px (the paper: 1 px)
 
-  // --- narrow band (SPEC §2.3) ---------------------------------------------
+  // --- narrow band (docs/method.md §6) ---------------------------------------------
   /// Only pixels within band_radius px of a boundary of the starting labels
   /// (the best unary label per pixel; a boundary pixel has a neighbour of
   /// Eq. 13 with another label), or whose label is uncertain, or that no
@@ -7829,7 +7843,7 @@ struct LayerSegmentationOptions {
   /// layers that reach it (c_l(p) > 0: the others cost the maximum unary
   /// w_unary) and the starting labels within band_radius px (a square), so
   /// that a part of a layer its puppet layer does not cover (disoccluded,
-  /// still to be textured, SPEC §2.5) can still be labelled with it.
+  /// still to be textured, docs/method.md §7.7) can still be labelled with it.
   /// Unreached pixels may take any layer. Each expansion move then holds only
   /// the pixels near its layer. Needs at most 64 layers (else ignored).
   bool restrict_labels = true;
@@ -8303,7 +8317,7 @@ inline double layer_energy(const LayerSegmentation& seg, const ImageF& rgb, cons
 }
 
 /// Segments the character pixels of a target frame into the layers of a
-/// puppet registered at `pose` (SPEC §2.3): confidences (Eq. 12), unary costs
+/// puppet registered at `pose` (docs/method.md §6): confidences (Eq. 12), unary costs
 /// (Eq. 11), contour probability and pairwise weights (Eq. 13), then
 /// α-expansion on the energy of Eq. 14 from the best unary label, with the
 /// narrow band of the options.
@@ -8599,8 +8613,8 @@ inline ImageF colorize_labels(const LabelImage& labels, std::array<float, 3> bac
 // ---- end lpuppet/segment/layers.hpp ----
 // ---- begin lpuppet/segment/soft_masks.hpp ----
 /// @file soft_masks.hpp
-/// Soft masks of the layers of a target frame (paper §4.3, Eq. 15–16; SPEC
-/// §2.4): the hard segmentation (layers.hpp) grown, per layer, by the
+/// Soft masks of the layers of a target frame (paper §4.3, Eq. 15–16;
+/// docs/method.md §6.6): the hard segmentation (layers.hpp) grown, per layer, by the
 /// pixels whose own label is doubtful and that lie near the layer, so that
 /// the next registration step may still match them to it.
 ///
@@ -8621,7 +8635,7 @@ inline ImageF colorize_labels(const LabelImage& labels, std::array<float, 3> bac
 /// got wrong, at a pose 3 px / 2° off about a quarter, and they add about 2.5
 /// times the mislabelled area (2.6x and 2.5x; 3.5x with the plain window of
 /// Eq. 12, LayerSegmentationOptions::window_sigma = 0), mostly doubtful but
-/// correct pixels along every label boundary: SPEC §2.4's "at most twice" is
+/// correct pixels along every label boundary: docs/method.md §6.6's "at most twice" is
 /// not reached with its constants, the window of Eq. 12 making every pixel
 /// within a few px of a boundary doubtful.
 
@@ -8629,7 +8643,7 @@ inline ImageF colorize_labels(const LabelImage& labels, std::array<float, 3> bac
 
 namespace lpuppet {
 
-/// The constants of SPEC §2.4, with their defaults and equations.
+/// The constants of docs/method.md §6.6, with their defaults and equations.
 struct SoftMaskOptions {
   int window = 5;                  ///< n of Eq. 15, px (c_l(p) of Eq. 12 comes with the segmentation)
   double uncertain_factor = 0.75;  ///< p is doubtful when c_{L(p)}(p) < uncertain_factor · c(l)
@@ -8716,7 +8730,7 @@ inline ImageF backward_confidence(const Puppet& puppet, const Pose& pose, int la
   return out;
 }
 
-/// The soft masks of SPEC §2.4 from a hard segmentation of the same frame
+/// The soft masks of docs/method.md §6.6 from a hard segmentation of the same frame
 /// at the same pose (segment_layers(puppet, pose, rgb, mask)).
 inline SoftMasks soft_masks(const Puppet& puppet, const Pose& pose, const ImageF& rgb, const Mask& mask,
                             const LayerSegmentation& seg, const SoftMaskOptions& options = {}) {
@@ -8860,10 +8874,10 @@ inline SoftMaskReport score_soft_masks(const SoftMasks& masks, const LabelImage&
 }  // namespace lpuppet
 // ---- end lpuppet/segment/soft_masks.hpp ----
 
-// fit: registration of a puppet to a frame (SPEC §2), many frames as one job (SPEC §3)
+// fit: registration of a puppet to a frame (docs/method.md §7), many frames as one job (docs/method.md §8)
 // ---- begin lpuppet/fit/bare_pixels.hpp ----
 /// @file bare_pixels.hpp
-/// [choice] E_bare, a term beyond SPEC §2.2: the character pixels that the
+/// [choice] E_bare, a term beyond docs/method.md §3: the character pixels that the
 /// puppet leaves bare. E_color (Eq. 8) runs over the puppet's own pixels and
 /// charges those that land off the character (its 1 − m), but asks nothing
 /// of the character pixels no layer reaches: a deformable layer fitted
@@ -8879,7 +8893,7 @@ inline SoftMaskReport score_soft_masks(const SoftMasks& masks, const LabelImage&
 
 // ---- begin lpuppet/fit/target_frame.hpp ----
 /// @file target_frame.hpp
-/// A target frame f_i (SPEC §2): RGB and the character mask. The mask comes
+/// A target frame f_i (docs/method.md §7): RGB and the character mask. The mask comes
 /// from the frame's alpha, from a known background colour (every pixel within
 /// 12/255 per channel of it that is connected to the image border is
 /// background, so that white eyes and buttons inside outlines stay character),
@@ -8887,6 +8901,10 @@ inline SoftMaskReport score_soft_masks(const SoftMasks& masks, const LabelImage&
 
 
 namespace lpuppet {
+
+/// Frames smaller than this on a side are refused (check_target_frame): too
+/// few pixels to match and segment.
+constexpr int kMinFrameSide = 8;
 
 struct TargetFrame {
   ImageF rgb;  ///< W by H by 3, colours in [0, 1]
@@ -8902,7 +8920,7 @@ inline long character_pixel_count(const Mask& mask) {
   return n;
 }
 
-/// The character mask of an RGB frame on a background colour (SPEC §2):
+/// The character mask of an RGB frame on a background colour (docs/method.md §7):
 /// background = the pixels within `tolerance` (per channel, colours in [0, 1])
 /// of `background` that are 4-connected to the image border; everything else
 /// is character (255).
@@ -8945,6 +8963,9 @@ inline Mask mask_from_background(const ImageF& rgb, const std::array<float, 3>& 
 /// @param file  named in the error
 inline void check_target_frame(const TargetFrame& f, const std::string& file) {
   if (f.rgb.empty() || f.rgb.channels != 3) throw Error(file, "the frame has no RGB pixels");
+  if (f.rgb.width < kMinFrameSide || f.rgb.height < kMinFrameSide)
+    throw Error(file, "the frame is " + std::to_string(f.rgb.width) + "x" + std::to_string(f.rgb.height) +
+                          " px, too small to fit: frames must be at least " + std::to_string(kMinFrameSide) + " px on a side");
   if (f.mask.width != f.rgb.width || f.mask.height != f.rgb.height || f.mask.channels != 1)
     throw Error(file, "the mask is " + std::to_string(f.mask.width) + "x" + std::to_string(f.mask.height) +
                           ", the frame " + std::to_string(f.rgb.width) + "x" + std::to_string(f.rgb.height));
@@ -9045,7 +9066,7 @@ inline std::vector<Correspondence> bare_pixel_pairs(const Puppet& puppet, const 
 // ---- end lpuppet/fit/bare_pixels.hpp ----
 // ---- begin lpuppet/fit/baselines.hpp ----
 /// @file baselines.hpp
-/// The baselines of SPEC §5 (paper §6.3), as puppets fitted by the same code:
+/// The baselines of docs/method.md §11 (paper §6.3), as puppets fitted by the same code:
 /// - single-layer ARAP (after Sýkora et al. 2009): one layer for the whole
 ///   character (the reference composite), handles on a regular grid;
 /// - layered rigid (after GOTT, Zhu et al. 2016): every layer one handle.
@@ -9168,7 +9189,7 @@ inline LabelImage puppet_labels(const ModelPuppet& model, const LabelImage& labe
 // ---- end lpuppet/fit/baselines.hpp ----
 // ---- begin lpuppet/fit/capture.hpp ----
 /// @file capture.hpp
-/// Capturing the pose of one frame (paper §4, SPEC §2): repeat
+/// Capturing the pose of one frame (paper §4, docs/method.md §7): repeat
 ///   sparse correspondence (§2.1: the reference drawing, then the puppet as
 ///     the last fit posed it, matched to the frame; per layer from the second
 ///     iteration on)
@@ -9182,7 +9203,7 @@ inline LabelImage puppet_labels(const ModelPuppet& model, const LabelImage& labe
 
 // ---- begin lpuppet/fit/dense_registration.hpp ----
 /// @file dense_registration.hpp
-/// Dense registration (paper §4.2, SPEC §2.2): minimise
+/// Dense registration (paper §4.2, docs/method.md §3): minimise
 ///   E(Θ) = τ_corrs E_corrs + τ_color E_color + τ_joint E_joint + τ_arap E_arap
 /// (+ τ_bare E_bare, fit/bare_pixels.hpp, where capture_pose gives its pairs)
 /// layer by layer in tree order, each parent held fixed for its children's
@@ -9360,17 +9381,17 @@ inline double coverage_reward(const Puppet& puppet, const LayerColorPoints& cp, 
 }
 
 struct DenseRegistrationOptions {
-  double tau_color = 3.0;   ///< τ_color (SPEC §2.2: 3·it in iteration it)
+  double tau_color = 3.0;   ///< τ_color (docs/method.md §3: 3·it in iteration it)
   double tau_corrs = 1.0;   ///< τ_corrs
   double tau_joint = 1.0;   ///< τ_joint
   double tau_arap = 1.0;    ///< τ_arap
   /// [choice] Cauchy loss on each correspondence with this scale in px (0: the
-  /// plain squares of SPEC §2.2); a wrong match then pulls with bounded force.
+  /// plain squares of docs/method.md §3); a wrong match then pulls with bounded force.
   double correspondence_loss_px = 0;
   /// Coarse-to-fine: the levels of the ColorTarget used, coarsest first
   /// (all its levels by default, down to 0, the frame itself).
   int coarsest_level = -1;
-  /// Solve the global scale (SPEC §1). Colour alone cannot tell the root's
+  /// Solve the global scale (docs/method.md §2). Colour alone cannot tell the root's
   /// scale (a shrunken root hides its occluded and boundary pixels), so [choice]:
   /// the scale starts from the ratio of the character's areas in the target and
   /// in the current render (or the sparse matches': match_scale_tolerance), is
@@ -9464,7 +9485,7 @@ struct DenseRegistrationOptions {
   /// on the finest level (the same energy, every block free).
   bool joint_refinement = true;
   /// [choice] Each solve stops when the cost changes by less than 1e-5 of
-  /// itself (or the step by 1e-5 of the parameters): the loop of SPEC §2
+  /// itself (or the step by 1e-5 of the parameters): the loop of docs/method.md §7
   /// solves again with new matches, masks and τ_color, so the last digits of
   /// one solve are not worth their iterations. Against 1e-7 (bench_accuracy,
   /// 5 seeds × 6 frames a kind): 10–35 % less time a frame, the same errors
@@ -9488,7 +9509,7 @@ struct DenseRegistrationReport {
 /// Registers the puppet to a target frame, starting from `start`.
 /// @param target         the frame and the character mask, with blurred levels
 /// @param layer_targets  optional, per layer: a target with that layer's soft mask
-///                       (SPEC §2.4; null entries or an empty vector: `target`)
+///                       (docs/method.md §6.6; null entries or an empty vector: `target`)
 /// @param corrs          sparse correspondences (may be empty)
 /// @return the registered pose
 inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorTarget& target,
@@ -9593,7 +9614,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
       if (problem.residual_blocks().empty()) return false;
       SolverOptions so = options.solver;
       if (layer.handle_count() > 1) {
-        // Reject a step that inverts a face (SPEC §2.2).
+        // Reject a step that inverts a face (docs/method.md §3).
         so.step_check = [&layer, params] {
           Eigen::Matrix<double, Eigen::Dynamic, 2> V;
           skin_vertices<double>(layer, params, V);
@@ -9885,15 +9906,15 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
 
 namespace lpuppet {
 
-/// Every parameter of SPEC §2, with its default.
+/// Every parameter of docs/method.md §7, with its default.
 struct CaptureOptions {
-  int max_iterations = 12;            ///< SPEC §2: it = 1..12
+  int max_iterations = 12;            ///< docs/method.md §7: it = 1..12
   double convergence_px = 0.05;       ///< stop when no vertex moved more than this in an iteration
   /// [choice] Which vertices the convergence test (and rematch_until_px)
   /// looks at: only those the frame shows, i.e. whose pixel the hard
   /// segmentation gives to their own layer. A hidden limb has no colour and
   /// few matches to hold it and creeps by a pixel an iteration without
-  /// changing a visible pixel; counting it (SPEC §2 literally: every vertex,
+  /// changing a visible pixel; counting it (docs/method.md §7 literally: every vertex,
   /// `false`) keeps nearly every frame at 12 iterations for no gain in
   /// accuracy (bench_accuracy, iterations-4 against lpuppet).
   bool converge_on_visible_vertices = true;
@@ -9913,7 +9934,7 @@ struct CaptureOptions {
   /// 1.21 → 1.12 px and a median of 2.50 → 1.42 s a frame (8 → 4
   /// iterations), the other kinds within 0.01 px and 10–20 % faster.
   double settled_mean_px = 0.1;
-  double tau_color_per_iteration = 3; ///< τ_color = 3·it (SPEC §2.2)
+  double tau_color_per_iteration = 3; ///< τ_color = 3·it (docs/method.md §3)
   /// Coarse-to-fine levels of the first iteration (1 + blurred copies, σ = 2^k);
   /// later iterations start near the answer and use `refine_levels`.
   int levels = 4;
@@ -9964,7 +9985,7 @@ struct CaptureOptions {
   /// 1.2× the median seconds a frame; after 3 or 4, mixed 1.12 and 1.03 px.
   int rematch_iterations = 6;
   /// [choice] robust loss on the correspondence term: Cauchy with this scale
-  /// in px (0: plain squares as SPEC §2.2 writes E_corrs). A wrong match then
+  /// in px (0: plain squares as docs/method.md §3 writes E_corrs). A wrong match then
   /// pulls with a bounded force instead of one that grows with its error; a fit
   /// that this leaves doubtful is retried with plain squares.
   double correspondence_loss_px = 5;
@@ -10033,7 +10054,7 @@ struct CaptureProgress {
 /// reports its iterations again from 1.
 using CaptureCallback = std::function<bool(const CaptureProgress&)>;
 
-/// The terms of E(Θ) (SPEC §2.2) at the fitted pose, each the mean over its
+/// The terms of E(Θ) (docs/method.md §3) at the fitted pose, each the mean over its
 /// elements summed over layers, E_bare (bare_pixels.hpp) over the pairs of
 /// the last iteration (made from the pose before its solve, so not 0 at a
 /// fit that now covers the character), and the weighted total. tau_bare is
@@ -10202,7 +10223,7 @@ inline std::vector<Correspondence> to_correspondences(const ImageMatch& m, const
 }  // namespace capture
 }  // namespace detail
 
-/// The energy terms of SPEC §2.2 at a pose.
+/// The energy terms of docs/method.md §3 at a pose.
 /// @param layer_targets  per layer the target of its colour term (null or empty: `target`)
 /// @param bare_pairs     E_bare's pairs (bare_pixel_pairs; empty: E_bare = 0)
 inline EnergyTerms energy_terms(const Puppet& puppet, const Pose& pose, const ColorTarget& target,
@@ -10253,7 +10274,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 }  // namespace capture
 }  // namespace detail
 
-/// Fits the puppet, from `start`, to one frame (SPEC §2).
+/// Fits the puppet, from `start`, to one frame (docs/method.md §7).
 /// [choice] A fit whose confidence is below options.retry_below_confidence is
 /// tried again, each for retry_iterations, until one is confident: from
 /// `start` by colour alone (retry_without_correspondences) and with plain
@@ -10506,13 +10527,13 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 // ---- end lpuppet/fit/capture.hpp ----
 // ---- begin lpuppet/fit/sequence.hpp ----
 /// @file sequence.hpp
-/// Many frames as one job (paper §5, SPEC §3):
+/// Many frames as one job (paper §5, docs/method.md §8):
 ///   every frame read once and reduced to a thumbnail
 ///   → the fitting order: the minimum spanning tree of the L2 distances
 ///     between the thumbnails of the reference and the frames, rooted at the
 ///     reference (or the given order, a chain)
 ///   → each frame fitted (capture_pose) from its tree parent's fit, seeing the
-///     texture completed (SPEC §2.5) by the frames of the tree's earlier
+///     texture completed (docs/method.md §7.7) by the frames of the tree's earlier
 ///     levels (or by its ancestors only), the frames of a level (or of
 ///     different subtrees) at once on several threads
 ///   → the puppet's texture completed by every frame, merged breadth first.
@@ -10524,16 +10545,16 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 
 // ---- begin lpuppet/fit/cycle_matches.hpp ----
 /// @file cycle_matches.hpp
-/// Cycle consistency over the frames of a job (paper §5, SPEC §3): the
+/// Cycle consistency over the frames of a job (paper §5, docs/method.md §8): the
 /// reference drawing and every frame described once, matched pairwise
-/// (SPEC §2.1), the pairwise ω stacked and projected onto a non-negative
+/// (docs/method.md §5), the pairwise ω stacked and projected onto a non-negative
 /// low-rank A Aᵀ (match/cycle_consistency.hpp), and the improved ω of each
 /// (reference, frame) pair turned into the sparse correspondences of that
 /// frame's first iteration.
 
 // ---- begin lpuppet/match/cycle_consistency.hpp ----
 /// @file cycle_consistency.hpp
-/// Cycle consistency over many frames (SPEC §3, paper §5 "Synchronization for
+/// Cycle consistency over many frames (docs/method.md §8, paper §5 "Synchronization for
 /// cycle-consistency"): the pairwise ω of many frame pairs, stacked into one
 /// symmetric Ω ∈ R^{|Q|×|Q|} (Q = the keypoints of all images), are projected
 /// onto a non-negative low-rank A Aᵀ ≈ Ω (symmetric NMF); the improved ω of a
@@ -11100,7 +11121,7 @@ inline Rows factorize(const Eigen::SparseMatrix<double>& Omega_in, const Symmetr
 }  // namespace cycle
 }  // namespace detail
 
-/// Symmetric non-negative matrix factorisation (SPEC §3): A ≥ 0 minimising
+/// Symmetric non-negative matrix factorisation (docs/method.md §8): A ≥ 0 minimising
 /// ‖Ω − A Aᵀ‖_F² for a symmetric non-negative Ω.
 /// @param Omega    n by n, symmetric (checked), non-negative, sparse
 /// @param options  rank r, method, iterations, tolerance, seed, threads (validated)
@@ -11119,7 +11140,7 @@ inline Eigen::MatrixXd symmetric_nmf(const Eigen::SparseMatrix<double>& Omega, c
 struct PairMatch {
   int ref_image = 0;  ///< image of the reference keypoints (rows of match)
   int tgt_image = 0;  ///< image of the target keypoints (entries of match.compatible)
-  MatchResult match;  ///< voting's result (SPEC §2.1); compatible and omega are read
+  MatchResult match;  ///< voting's result (docs/method.md §5); compatible and omega are read
 };
 
 /// How cycle_consistent_matches chooses the rank of A.
@@ -11188,7 +11209,7 @@ struct CycleConsistencySummary {
   double seconds = 0;           ///< wall time, all of it
 };
 
-/// Cycle-consistent pairwise matches (SPEC §3, paper §5).
+/// Cycle-consistent pairwise matches (docs/method.md §8, paper §5).
 ///
 /// Ω, |Q| by |Q| with Q the keypoints of all images in order (image i's
 /// keypoints at offset_i = Σ_{j<i} #Q_j): each pair's ω(q, p) is divided by
@@ -11445,7 +11466,7 @@ inline std::vector<std::pair<int, int>> cycle_pairs(const Eigen::MatrixXd& dista
   return out;
 }
 
-/// Cycle-consistent first matches of every frame of a job (SPEC §3).
+/// Cycle-consistent first matches of every frame of a job (docs/method.md §8).
 /// @param puppet     the puppet (its reference drawing is image 0)
 /// @param load       reads frame i (0-based)
 /// @param frames     the number of frames
@@ -11552,10 +11573,10 @@ inline CycleMatches cycle_consistent_first_matches(const Puppet& puppet, const s
 // ---- end lpuppet/fit/cycle_matches.hpp ----
 // ---- begin lpuppet/fit/texture_completion.hpp ----
 /// @file texture_completion.hpp
-/// Texture completion (paper §4.4, SPEC §2.5): target pixels that the warped
+/// Texture completion (paper §4.4, docs/method.md §7.7): target pixels that the warped
 /// puppet does not cover, labelled l, whose reference point P⁻¹(Θ, p) on layer
 /// l has never been seen, give layer l their colour. P⁻¹ reaches them through
-/// the layer's transparent margin (SPEC §1). The puppet grows as frames are fitted.
+/// the layer's transparent margin (docs/method.md §2). The puppet grows as frames are fitted.
 
 
 namespace lpuppet {
@@ -11567,7 +11588,7 @@ struct CompletedTexel {
   float rgb[3] = {0, 0, 0};
 };
 
-/// What texture completion (SPEC §2.5) takes from a fitted frame, without
+/// What texture completion (docs/method.md §7.7) takes from a fitted frame, without
 /// changing the puppet: target pixels that the warped puppet does not cover,
 /// labelled l, whose reference point on layer l has never been seen
 /// (Layer::textured is 0 there), each reference pixel once (the first target
@@ -11620,7 +11641,7 @@ inline std::vector<long> apply_texture_completion(Puppet& puppet, const std::vec
 }
 
 /// Copies the colours of a fitted frame into the never-seen texture of its
-/// labelled layers (SPEC §2.5) and marks them textured (Layer::textured):
+/// labelled layers (docs/method.md §7.7) and marks them textured (Layer::textured):
 /// texture_completion, then apply_texture_completion.
 /// Alpha is left as it is: the fit of later frames uses the drawn shape, and
 /// save_puppet writes the completed pixels opaque.
@@ -11638,7 +11659,7 @@ namespace lpuppet {
 
 /// In which order the frames are fitted, and so which fit each starts from.
 enum class FittingOrder {
-  tree,   ///< SPEC §3: the minimum spanning tree of image distances, rooted at the reference
+  tree,   ///< docs/method.md §8: the minimum spanning tree of image distances, rooted at the reference
   given,  ///< the order given, each frame after the previous one (a chain)
 };
 
@@ -11648,7 +11669,7 @@ enum class FrameStart {
   reference,  ///< the reference pose: every frame on its own (the tree is a star)
 };
 
-/// Whose texture completion (SPEC §2.5) a frame sees.
+/// Whose texture completion (docs/method.md §7.7) a frame sees.
 enum class TextureSharing {
   /// Every frame of the earlier levels of the tree (nearer the reference),
   /// ancestors included; the frames of one level are fitted at once, a level
@@ -11666,14 +11687,14 @@ struct SequenceOptions {
   /// its mask (so that the order does not depend on where in the frame, or at
   /// what size, the character is drawn).
   int thumbnail_size = 48;
-  bool complete_texture = true;  ///< SPEC §2.5, frame by frame along the tree
+  bool complete_texture = true;  ///< docs/method.md §7.7, frame by frame along the tree
   TextureSharing texture_sharing = TextureSharing::earlier_levels;
   /// Threads for the whole job: frames of different subtrees are fitted at
   /// once, and a frame alone gets them for its own matching and solves. The
   /// results do not depend on it.
   int threads = 1;
   CaptureOptions capture;  ///< each frame's fit (its `threads` is set by the job)
-  /// SPEC §3: the first iteration of each frame matches the reference
+  /// docs/method.md §8: the first iteration of each frame matches the reference
   /// drawing with ω made cycle consistent over the job's images
   /// (cycle_matches.hpp), instead of matching the frame alone.
   bool cycle_consistency = false;
@@ -11839,7 +11860,7 @@ inline Eigen::MatrixXd thumbnail_distances(const std::vector<Eigen::VectorXf>& t
   return d;
 }
 
-/// The fitting tree over the frames (SPEC §3).
+/// The fitting tree over the frames (docs/method.md §8).
 /// @param distances  (n+1) by (n+1) image distances, node 0 the reference, then the frames
 /// @param order      tree: their minimum spanning tree; given: a chain
 /// @return per frame (n of them) its parent frame, −1 the reference
@@ -11878,7 +11899,7 @@ inline std::vector<int> breadth_first_order(const std::vector<int>& parent) {
 
 // ---- the job ---------------------------------------------------------------
 
-/// Fits every frame of a job (paper §5, SPEC §3).
+/// Fits every frame of a job (paper §5, docs/method.md §8).
 /// @param puppet     a built puppet (read, not changed; SequenceResult::puppet is the completed copy)
 /// @param input      the frames, in the user's order, and optional starts and known fits
 /// @param options    validated first
@@ -12093,10 +12114,10 @@ inline SequenceResult fit_sequence(const Puppet& puppet, const SequenceInput& in
 }  // namespace lpuppet
 // ---- end lpuppet/fit/sequence.hpp ----
 
-// apps: in-betweens, motion transfer, edit propagation (SPEC §4)
+// apps: in-betweens, motion transfer, edit propagation (docs/method.md §9)
 // ---- begin lpuppet/apps/animate.hpp ----
 /// @file animate.hpp
-/// In-betweens (SPEC §4, paper §7 and Figure 15): poses between fitted key
+/// In-betweens (docs/method.md §9, paper §7 and Figure 15): poses between fitted key
 /// poses. Per handle, θ is interpolated along the shorter arc, the
 /// translations and the global scale (in log) linearly or along a Catmull–Rom
 /// spline through the keys, each key with a hold and an easing of the motion
@@ -12465,7 +12486,7 @@ inline std::vector<double> joint_gaps(const Puppet& puppet, const Pose& pose) { 
 // ---- end lpuppet/apps/animate.hpp ----
 // ---- begin lpuppet/apps/propagate.hpp ----
 /// @file propagate.hpp
-/// Edit propagation (SPEC §4, paper §7 and Figures 1 and 17): a layer's
+/// Edit propagation (docs/method.md §9, paper §7 and Figures 1 and 17): a layer's
 /// drawing is changed once, in the reference frame, and the change is carried
 /// into every fitted frame through the fitted deformation, where the fit
 /// labels that layer; the rest of the drawing is left as it is.
@@ -12490,7 +12511,7 @@ inline std::vector<double> joint_gaps(const Puppet& puppet, const Pose& pose) { 
 ///   warped new drawing is opaque;
 /// - labelled with a layer nearer than L: untouched (it hides L).
 /// The new shape moves with L's mesh, which covers the old shape plus a
-/// margin (SPEC §1); new pixels beyond the mesh do not show.
+/// margin (docs/method.md §2); new pixels beyond the mesh do not show.
 
 
 namespace lpuppet {
@@ -12778,7 +12799,7 @@ inline PropagatedFrame propagate_edits(const Puppet& puppet, const std::vector<L
 // ---- end lpuppet/apps/propagate.hpp ----
 // ---- begin lpuppet/apps/retarget.hpp ----
 /// @file retarget.hpp
-/// Motion transfer (SPEC §4, paper §7 and Figure 16): the poses of a source
+/// Motion transfer (docs/method.md §9, paper §7 and Figure 16): the poses of a source
 /// puppet carried to a target puppet through a map between their handles.
 /// Each mapped handle's motion relative to the reference pose (its θ, and its
 /// translation times the ratio of the puppets' sizes) is given to its target
@@ -13019,29 +13040,36 @@ inline Pose retarget_pose(const Puppet& source, const Puppet& target, const Reta
 }  // namespace lpuppet
 // ---- end lpuppet/apps/retarget.hpp ----
 
-// io: puppet folders, images, poses, video frames, GIFs and videos, timing and retarget maps (SPEC §6, §7)
+// io: puppet folders, images, poses, video frames, GIFs and videos, timing and retarget maps (docs/method.md §10)
 // ---- begin lpuppet/io/frame_io.hpp ----
 /// @file frame_io.hpp
-/// Reading a target frame (SPEC §6): an RGBA PNG (alpha = character), RGB on
+/// Reading a target frame (docs/method.md §10): an RGBA PNG (alpha = character), RGB on
 /// a background colour, or RGB with a mask image of the same size.
+///
+/// What a frame must be, checked before anything is fitted: at least
+/// kMinFrameSide px on a side, at most kMaxFramePixels (the fit's memory grows
+/// with the frame's area), with a character that neither is empty nor covers
+/// (almost) the whole frame: an RGB frame read without a background colour or
+/// mask, or given a background colour its border does not have, would make the
+/// whole rectangle the character and a meaningless fit.
 
 // ---- begin lpuppet/io/image_io.hpp ----
 /// @file image_io.hpp
 /// Images to and from files: PNG (or anything OpenCV decodes) as RGB floats in
-/// [0, 1] plus 8-bit alpha (opaque where alpha >= 128, SPEC §1), 8-bit masks,
+/// [0, 1] plus 8-bit alpha (opaque where alpha >= 128, docs/method.md §2), 8-bit masks,
 /// and lossless float PFM. Writes are atomic (temporary sibling + rename,
-/// SPEC §7). Every failure throws lpuppet::Error(path, problem).
+/// docs/method.md §10). Every failure throws lpuppet::Error(path, problem).
 #include <cstring>
+#include <fstream>
 #include <opencv2/imgcodecs.hpp>
 
 // ---- begin lpuppet/io/file_util.hpp ----
 /// @file file_util.hpp
 /// Reading whole files with a size limit, and writing files so that nothing
-/// half-written is ever left as if it were complete (SPEC §7): the bytes go to
+/// half-written is ever left as if it were complete (docs/method.md §10): the bytes go to
 /// a temporary sibling which is then renamed into place. Every failure throws
 /// lpuppet::Error naming the file.
 #include <filesystem>
-#include <fstream>
 #include <system_error>
 
 
@@ -13108,7 +13136,7 @@ inline void write_file_direct(const std::filesystem::path& target, const std::st
 }
 
 /// Writes bytes to `path` atomically: a temporary file in the same folder,
-/// then a rename over the target (SPEC §7: nothing half-written).
+/// then a rename over the target (docs/method.md §10: nothing half-written).
 inline void write_file_atomic(const std::string& path, const std::string& bytes) {
   namespace fs = std::filesystem;
   const fs::path target(path);
@@ -13192,17 +13220,22 @@ namespace io_detail {
 constexpr std::uintmax_t kMaxImageFileBytes = std::uintmax_t(1) << 30;  ///< 1 GiB
 constexpr std::uint64_t kMaxImagePixels = std::uint64_t(1) << 28;      ///< 16384 x 16384
 
-/// For a PNG, refuse absurd sizes from the header before decoding.
-inline void check_png_header(const std::string& bytes, const std::string& path) {
+/// The width and height a PNG's header gives (0, 0 when `bytes` does not start as a PNG).
+inline std::pair<std::uint64_t, std::uint64_t> png_header_size(const std::string& bytes) {
   static const unsigned char sig[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
-  if (bytes.size() < 24 || std::memcmp(bytes.data(), sig, 8) != 0) return;
+  if (bytes.size() < 24 || std::memcmp(bytes.data(), sig, 8) != 0) return {0, 0};
   auto be32 = [&](std::size_t at) {
     return (std::uint32_t(static_cast<unsigned char>(bytes[at])) << 24) |
            (std::uint32_t(static_cast<unsigned char>(bytes[at + 1])) << 16) |
            (std::uint32_t(static_cast<unsigned char>(bytes[at + 2])) << 8) |
            std::uint32_t(static_cast<unsigned char>(bytes[at + 3]));
   };
-  const std::uint64_t w = be32(16), h = be32(20);
+  return {be32(16), be32(20)};
+}
+
+/// For a PNG, refuse absurd sizes from the header before decoding.
+inline void check_png_header(const std::string& bytes, const std::string& path) {
+  const auto [w, h] = png_header_size(bytes);
   if (w * h > kMaxImagePixels)
     throw Error(path, "image too large (" + std::to_string(w) + "x" + std::to_string(h) + " pixels)");
 }
@@ -13280,6 +13313,17 @@ inline Mask alpha_to_mask(const ImageF& a) {
 
 }  // namespace io_detail
 
+/// The size a PNG file's header claims, read without decoding (0, 0 for a
+/// file that is not a PNG). Throws Error when the file cannot be read.
+inline std::pair<std::uint64_t, std::uint64_t> png_file_size(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return {0, 0};  // read_rgba names the problem
+  std::string head(24, '\0');
+  in.read(&head[0], 24);
+  head.resize(static_cast<std::size_t>(std::max<std::streamsize>(0, in.gcount())));
+  return io_detail::png_header_size(head);
+}
+
 /// Reads an image file as RGB in [0, 1] (3 channels) and 8-bit alpha.
 /// An image without alpha gets alpha 255; grey is expanded to RGB; 16-bit is scaled.
 inline void read_rgba(const std::string& path, ImageF& rgb, Mask& alpha) {
@@ -13351,7 +13395,7 @@ inline cv::Mat rgb_to_mat8(const ImageF& rgb, const Mask* alpha) {
   return m;
 }
 
-/// PNG bytes of RGB + alpha (the layer format of SPEC §6).
+/// PNG bytes of RGB + alpha (the layer format of docs/method.md §10).
 inline std::string encode_rgba_png(const std::string& path, const ImageF& rgb, const Mask& alpha) {
   check_writable_image(path, rgb.width, rgb.height, rgb.channels, {1, 3});
   if (alpha.width != rgb.width || alpha.height != rgb.height || alpha.channels != 1)
@@ -13380,7 +13424,7 @@ inline void write_mask_png(const std::string& path, const Mask& mask) {
   io_detail::write_file_atomic(path, io_detail::encode_png(to_cv(mask), path));
 }
 
-/// A label image as SPEC §7's STEM.labels.png: 8-bit, 0 background, k = 1 + the layer's index.
+/// A label image as docs/method.md §10's STEM.labels.png: 8-bit, 0 background, k = 1 + the layer's index.
 inline void write_labels_png(const std::string& path, const LabelImage& labels) {
   Mask m(labels.width, labels.height, 1, 0);
   for (std::size_t i = 0; i < labels.data.size(); ++i) {
@@ -13391,7 +13435,7 @@ inline void write_labels_png(const std::string& path, const LabelImage& labels) 
   write_mask_png(path, m);
 }
 
-/// Reads a label image of SPEC §7 back: −1 background, else the layer index.
+/// Reads a label image of docs/method.md §10 back: −1 background, else the layer index.
 inline LabelImage read_labels_png(const std::string& path) {
   const cv::Mat raw = io_detail::decode_image(path);
   if (raw.channels() != 1 || raw.depth() != CV_8U) throw Error(path, "not an 8-bit single-channel label image");
@@ -13506,32 +13550,112 @@ namespace lpuppet {
 
 /// How a frame's character mask is found.
 struct FrameSource {
-  /// RGB on this background colour ([0, 1] per channel); unset: the file's alpha.
+  /// RGB on this background colour ([0, 1] per channel), for frames without
+  /// transparency; unset: the file's alpha. A frame that has transparent
+  /// pixels keeps its alpha even when a background colour is given.
   std::optional<std::array<float, 3>> background;
   /// A mask image given with the frame ("" for none): its alpha if it has one, else grey >= 128.
   std::string mask_path;
-  double background_tolerance = 12.0 / 255.0;  ///< SPEC §2: within 12/255 per channel
+  double background_tolerance = 12.0 / 255.0;  ///< docs/method.md §7: within 12/255 per channel
 };
 
+/// Where a frame's character mask came from.
+enum class MaskOrigin { alpha, background, mask_file };
+
+/// [choice] The largest frame fitted: 2048 x 2048 pixels (4.2 million). The
+/// fit's peak memory grows with the frame: 0.97 GB measured for one frame of a
+/// generated character at 1000 x 1000, so some 4 GB at this size.
+constexpr std::uint64_t kMaxFramePixels = std::uint64_t(2048) * 2048;
+/// [choice] A character covering more of the frame than this is refused
+/// (check_character_extent).
+constexpr double kMaxCharacterCover = 0.98;
+
+namespace io_detail {
+inline std::string colour_text(const std::array<float, 3>& c) {
+  auto v = [](float x) { return std::to_string(static_cast<int>(std::lround(255.0 * x))); };
+  return v(c[0]) + "," + v(c[1]) + "," + v(c[2]);
+}
+
+/// The commonest colour of the frame's border (8-bit per channel), for a message.
+inline std::array<float, 3> border_colour(const ImageF& rgb) {
+  std::vector<std::uint32_t> keys;
+  auto add = [&](int x, int y) {
+    std::uint32_t k = 0;
+    for (int c = 0; c < 3; ++c) k = (k << 8) | to_byte(rgb(x, y, c));
+    keys.push_back(k);
+  };
+  for (int x = 0; x < rgb.width; ++x) add(x, 0), add(x, rgb.height - 1);
+  for (int y = 1; y + 1 < rgb.height; ++y) add(0, y), add(rgb.width - 1, y);
+  std::sort(keys.begin(), keys.end());
+  std::uint32_t best = keys.empty() ? 0 : keys[0];
+  std::size_t best_n = 0;
+  for (std::size_t i = 0; i < keys.size();) {
+    std::size_t j = i;
+    while (j < keys.size() && keys[j] == keys[i]) ++j;
+    if (j - i > best_n) best_n = j - i, best = keys[i];
+    i = j;
+  }
+  return {((best >> 16) & 255) / 255.f, ((best >> 8) & 255) / 255.f, (best & 255) / 255.f};
+}
+}  // namespace io_detail
+
+/// Refuses a frame whose character is (almost) the whole frame, saying which
+/// way of giving the mask to use instead.
+/// @param background  the colour the mask was made from (origin background)
+inline void check_character_extent(const TargetFrame& f, const std::string& file, MaskOrigin origin,
+                                   const std::optional<std::array<float, 3>>& background = std::nullopt) {
+  const double area = static_cast<double>(f.rgb.width) * f.rgb.height;
+  const double cover = static_cast<double>(character_pixel_count(f.mask)) / std::max(1.0, area);
+  if (cover <= kMaxCharacterCover) return;
+  const std::string pct = std::to_string(static_cast<int>(std::floor(100 * cover))) + "%";
+  switch (origin) {
+    case MaskOrigin::alpha:
+      throw Error(file, "the character would be " + pct + " of the frame (it has no transparent pixels): give the background colour (--background R,G,B) or masks (--masks DIR)");
+    case MaskOrigin::background:
+      throw Error(file, "the character would be " + pct + " of the frame: almost none of its border has the background colour " +
+                            io_detail::colour_text(*background) + " (the border is mostly " +
+                            io_detail::colour_text(io_detail::border_colour(f.rgb)) + "); give that colour to --background, or masks (--masks DIR)");
+    case MaskOrigin::mask_file:
+      throw Error(file, "the mask covers " + pct + " of the frame: the character must be a part of it");
+  }
+}
+
 /// Reads a frame and its character mask; throws Error naming the file on a
-/// frame that cannot be read, a mask of another size, or an empty frame.
-inline TargetFrame read_frame(const std::string& path, const FrameSource& source = {}) {
+/// frame that cannot be read, is too small or too large, has a mask of
+/// another size, an empty character, or a character that is the whole frame.
+/// @param origin  if given, set to where the mask came from
+inline TargetFrame read_frame(const std::string& path, const FrameSource& source = {}, MaskOrigin* origin = nullptr) {
+  const auto [hw, hh] = png_file_size(path);
+  auto too_large = [&](std::uint64_t w, std::uint64_t h) {
+    return Error(path, "the frame is " + std::to_string(w) + "x" + std::to_string(h) +
+                           " px; lpuppet fits frames of at most 4.2 million pixels (2048x2048): scale it down");
+  };
+  if (hw * hh > kMaxFramePixels) throw too_large(hw, hh);
   TargetFrame f;
   Mask alpha;
   read_rgba(path, f.rgb, alpha);
+  if (static_cast<std::uint64_t>(f.rgb.width) * static_cast<std::uint64_t>(f.rgb.height) > kMaxFramePixels)
+    throw too_large(static_cast<std::uint64_t>(f.rgb.width), static_cast<std::uint64_t>(f.rgb.height));
+  MaskOrigin from = MaskOrigin::alpha;
+  bool transparent = false;
+  for (std::uint8_t a : alpha.data) transparent = transparent || a < 255;
   if (!source.mask_path.empty()) {
+    from = MaskOrigin::mask_file;
     f.mask = read_mask(source.mask_path);
     if (f.mask.width != f.rgb.width || f.mask.height != f.rgb.height)
       throw Error(source.mask_path, "the mask is " + std::to_string(f.mask.width) + "x" +
                                         std::to_string(f.mask.height) + ", its frame " + path + " is " +
                                         std::to_string(f.rgb.width) + "x" + std::to_string(f.rgb.height));
     if (character_pixel_count(f.mask) == 0) throw Error(source.mask_path, "empty mask: no character pixels");
-  } else if (source.background) {
+  } else if (source.background && !transparent) {
+    from = MaskOrigin::background;
     f.mask = mask_from_background(f.rgb, *source.background, source.background_tolerance);
   } else {
     f.mask = std::move(alpha);
   }
   check_target_frame(f, path);
+  check_character_extent(f, from == MaskOrigin::mask_file ? source.mask_path : path, from, source.background);
+  if (origin) *origin = from;
   return f;
 }
 
@@ -13545,7 +13669,7 @@ inline TargetFrame read_frame(const std::string& path, const FrameSource& source
 /// Writing. The frames are composited over a background colour (white by
 /// default: antialiased outlines look right on a light page, where GIF's
 /// one-bit transparency would leave a jagged fringe); optionally the pixels
-/// with alpha < 128 stay transparent instead (SPEC §1's opaque test) and the
+/// with alpha < 128 stay transparent instead (docs/method.md §2's opaque test) and the
 /// rest are composited over the background. All frames share one palette of
 /// at most 256 colours, found by median cut over a 5-5-5-bit histogram of
 /// every frame (weighted means, ties broken by order: the same frames give
@@ -13555,7 +13679,7 @@ inline TargetFrame read_frame(const std::string& path, const FrameSource& source
 /// each frame as the rectangle that changed. Delays are whole hundredths of a
 /// second (the rounding spread so that the total time stays right), at least
 /// 2 (browsers slow shorter ones down to 10). The file loops forever unless
-/// told otherwise and is written atomically (SPEC §7).
+/// told otherwise and is written atomically (docs/method.md §10).
 ///
 /// Reading (read_gif) gives every frame composited as a viewer shows it, for
 /// tests and tools. Every failure throws lpuppet::Error(path, problem).
@@ -13958,7 +14082,7 @@ inline GifAnimation read_gif(const std::string& path) {
 // ---- end lpuppet/io/gif.hpp ----
 // ---- begin lpuppet/io/pose_io.hpp ----
 /// @file pose_io.hpp
-/// Poses as JSON (SPEC §7): one pose is {"scale": s, "layers": {"torso":
+/// Poses as JSON (docs/method.md §10): one pose is {"scale": s, "layers": {"torso":
 /// [[θ, tx, ty], ...], ...}}; poses.json is {"frames": [{"image", "parent",
 /// "scale", "layers", "energy", "confidence", "seconds"}, ...]}. Also the
 /// points of `--track` (POINTS.json, {"points": [{"layer": "head", "at": [x, y]}]})
@@ -13968,8 +14092,8 @@ inline GifAnimation read_gif(const std::string& path) {
 
 // ---- begin lpuppet/io/json_util.hpp ----
 /// @file json_util.hpp
-/// JSON reading and writing for the file formats of SPEC §6 and §7, with
-/// nlohmann/json (SPEC §6: OpenCV's FileStorage rejects null and \u escapes and
+/// JSON reading and writing for the file formats of docs/method.md §10, with
+/// nlohmann/json (docs/method.md §10: OpenCV's FileStorage rejects null and \u escapes and
 /// cannot write keys such as "arm.L"). Parsing refuses duplicate keys and
 /// nesting deeper than 64 levels; checks give one-line messages that name the
 /// file, the place (e.g. `layer 'head'`) and the field.
@@ -14227,7 +14351,7 @@ inline double finite_for_writing(double v, const Where& w, const std::string& wh
 
 namespace lpuppet {
 
-/// One fitted frame of poses.json (SPEC §7).
+/// One fitted frame of poses.json (docs/method.md §10).
 struct PoseFrame {
   std::string image;     ///< the frame's file name
   std::string parent;    ///< the frame it started from; "" for the reference pose
@@ -14237,7 +14361,7 @@ struct PoseFrame {
   double seconds = 0;
 };
 
-/// A point to track (SPEC §7 POINTS.json): a layer and a reference point on it.
+/// A point to track (docs/method.md §10 POINTS.json): a layer and a reference point on it.
 struct TrackPoint {
   int layer = -1;
   Vec2d at = Vec2d::Zero();
@@ -14267,7 +14391,8 @@ J pose_json(const Puppet& puppet, const Pose& pose, const Where& w) {
     J handles = J::array();
     const Eigen::VectorXd& p = pose.layers[static_cast<std::size_t>(l)];
     for (Eigen::Index h = 0; 3 * h + 2 < p.size(); ++h)
-      handles.push_back({finite_for_writing(p[3 * h], wl, "θ"), finite_for_writing(p[3 * h + 1], wl, "tx"),
+      handles.push_back({finite_for_writing(wrap_angle(p[3 * h]), wl, "θ"),  // written in (−π, π]
+                         finite_for_writing(p[3 * h + 1], wl, "tx"),
                          finite_for_writing(p[3 * h + 2], wl, "ty")});
     layers[puppet.layers[l].name] = handles;
   }
@@ -14275,10 +14400,11 @@ J pose_json(const Puppet& puppet, const Pose& pose, const Where& w) {
   return j;
 }
 
-/// The pose in a JSON object with "scale" and "layers" (other keys are the caller's).
+/// The pose in a JSON object with "layers" and optionally "scale" (default 1; other keys are the caller's).
 inline Pose parse_pose(const Puppet& puppet, const json& j, const Where& w) {
   Pose pose;
-  pose.scale = get_number(required(j, "scale", w), "field \"scale\"", w, kMaxScale);
+  const json* scale = optional(j, "scale");
+  pose.scale = scale ? get_number(*scale, "field \"scale\"", w, kMaxScale) : 1.0;  // default: the reference scale
   if (pose.scale < kMinScale) throw w.fail("field \"scale\" is " + num(pose.scale) + "; it must be at least " + num(kMinScale));
   const json& layers = required(j, "layers", w);
   if (!layers.is_object())
@@ -14320,7 +14446,7 @@ auto with_json_errors(const std::string& file, F&& f) -> decltype(f()) {
 
 }  // namespace io_detail
 
-/// {"scale": s, "layers": {"torso": [[θ, tx, ty], ...], ...}} (SPEC §7).
+/// {"scale": s, "layers": {"torso": [[θ, tx, ty], ...], ...}} (docs/method.md §10).
 /// Throws lpuppet::Error if the pose does not fit the puppet or is not finite.
 inline nlohmann::json pose_to_json(const Puppet& puppet, const Pose& pose) {
   return io_detail::pose_json<nlohmann::json>(puppet, pose, io_detail::Where{"", "pose"});
@@ -14335,8 +14461,9 @@ inline Pose pose_from_json(const Puppet& puppet, const nlohmann::json& j, const 
   return io_detail::with_json_errors(file, [&] { return io_detail::parse_pose(puppet, j, w); });
 }
 
-/// Reads poses.json (SPEC §7). "image", "scale" and "layers" are required;
-/// "parent" (default ""), "energy", "confidence" (in [0, 1]) and "seconds" are optional.
+/// Reads poses.json (docs/method.md §10). "image" and "layers" are required; "scale"
+/// (default 1), "parent" (default ""), "energy", "confidence" (in [0, 1]) and
+/// "seconds" are optional, so that a pose can be written by hand.
 inline std::vector<PoseFrame> read_poses(const std::string& path, const Puppet& puppet) {
   using namespace io_detail;
   const json doc = parse_json_file(path, kMaxPosesBytes);
@@ -14372,7 +14499,7 @@ inline std::vector<PoseFrame> read_poses(const std::string& path, const Puppet& 
   });
 }
 
-/// Writes poses.json exactly as SPEC §7 (keys in its order), atomically.
+/// Writes poses.json exactly as docs/method.md §10 (keys in its order), atomically.
 inline void write_poses(const std::string& path, const Puppet& puppet, const std::vector<PoseFrame>& frames) {
   using namespace io_detail;
   const Where where{path, ""};
@@ -14395,7 +14522,7 @@ inline void write_poses(const std::string& path, const Puppet& puppet, const std
   write_file_atomic(path, json_text(doc, path));
 }
 
-/// Reads POINTS.json for `--track` (SPEC §7): {"points": [{"layer": "head", "at": [x, y]}, ...]},
+/// Reads POINTS.json for `--track` (docs/method.md §10): {"points": [{"layer": "head", "at": [x, y]}, ...]},
 /// reference pixels inside the frame; at least one point.
 inline std::vector<TrackPoint> read_track_points(const std::string& path, const Puppet& puppet) {
   using namespace io_detail;
@@ -14424,7 +14551,7 @@ inline std::vector<TrackPoint> read_track_points(const std::string& path, const 
   });
 }
 
-/// Writes tracks.json (SPEC §7): {"frames": [{"image": ..., "points": [[x, y], ...]}]}, atomically.
+/// Writes tracks.json (docs/method.md §10): {"frames": [{"image": ..., "points": [[x, y], ...]}]}, atomically.
 inline void write_tracks(const std::string& path, const std::vector<TrackFrame>& frames) {
   using namespace io_detail;
   const Where where{path, ""};
@@ -14471,7 +14598,7 @@ inline std::vector<TrackFrame> read_tracks(const std::string& path) {
 // ---- end lpuppet/io/pose_io.hpp ----
 // ---- begin lpuppet/io/puppet_io.hpp ----
 /// @file puppet_io.hpp
-/// The puppet folder of SPEC §6: `puppet.json` plus one RGBA PNG per layer,
+/// The puppet folder of docs/method.md §10: `puppet.json` plus one RGBA PNG per layer,
 /// all the size of the reference frame.
 ///
 ///   {"layers": [{"name": "torso", "image": "torso.png", "depth": 3, "parent": "",
@@ -14492,8 +14619,9 @@ namespace io_detail {
 
 constexpr std::uintmax_t kMaxPuppetJsonBytes = std::uintmax_t(16) << 20;  ///< puppet.json larger than 16 MiB is refused
 constexpr double kMaxDepth = 1e6;                                          ///< |depth| bound
-constexpr double kJointReach = 3.0;   ///< SPEC §1/§6: a joint lies within 3 px of opaque pixels of both layers
-constexpr int kMaxLayers = 255;       ///< SPEC §7: labels are 8-bit, k = 1 + layer index
+constexpr double kJointReach = 3.0;   ///< docs/method.md §2/§6: a joint lies within 3 px of opaque pixels of both layers
+constexpr int kMaxLayers = 255;       ///< docs/method.md §10: labels are 8-bit, k = 1 + layer index
+constexpr int kMinCanvasSide = 8;     ///< layer images smaller than this on a side are refused (too small to mesh and fit)
 constexpr double kMinHandleGap = 1.0; ///< handles of one layer closer than this coincide
 
 /// A relative plain file name inside the puppet folder: no folder part, not
@@ -14576,7 +14704,7 @@ inline LayerSpec parse_layer(const json& j, std::size_t index, const Where& file
   return s;
 }
 
-/// Parent indices from parent names; checks the layers form one tree (SPEC §1).
+/// Parent indices from parent names; checks the layers form one tree (docs/method.md §2).
 inline std::vector<int> resolve_tree(const std::vector<LayerSpec>& specs, const Where& file) {
   const int n = static_cast<int>(specs.size());
   std::map<std::string, int> index;
@@ -14675,6 +14803,10 @@ inline Puppet read_puppet_checked(const std::string& dir, const std::string& fil
       throw Error(e.file(), who + ": " + e.problem());
     }
     if (i == 0) {
+      if (l.alpha.width < kMinCanvasSide || l.alpha.height < kMinCanvasSide)
+        throw Error(png, who + ": image is " + std::to_string(l.alpha.width) + "x" + std::to_string(l.alpha.height) +
+                             " px, too small for a puppet: layer images must be at least " +
+                             std::to_string(kMinCanvasSide) + " px on a side");
       puppet.width = l.alpha.width;
       puppet.height = l.alpha.height;
       first_png = s.image;
@@ -14717,7 +14849,7 @@ inline Puppet read_puppet_checked(const std::string& dir, const std::string& fil
                        num(kMinHandleGap) + " px apart)");
     }
   }
-  // Joints: within 3 px of opaque pixels of both the layer and its parent (SPEC §6).
+  // Joints: within 3 px of opaque pixels of both the layer and its parent (docs/method.md §10).
   for (const Layer& l : puppet.layers) {
     const Where w = where.at("layer " + sq(l.name));
     for (std::size_t k = 0; k < l.joints.size(); ++k) {
@@ -14737,7 +14869,7 @@ inline Puppet read_puppet_checked(const std::string& dir, const std::string& fil
 
 }  // namespace io_detail
 
-/// Reads and validates DIR/puppet.json and its layer PNGs (SPEC §6). Sets
+/// Reads and validates DIR/puppet.json and its layer PNGs (docs/method.md §10). Sets
 /// texture, alpha, textured (= opaque pixels), width/height, parent indices
 /// and the centroid; does not mesh (see load_puppet / build_puppet).
 /// Throws lpuppet::Error naming puppet.json or the PNG and the problem.
@@ -14759,7 +14891,7 @@ inline Puppet read_puppet(const std::string& dir) {
 
 /// Writes a puppet folder that read_puppet() reads back with the same names,
 /// depths, parents, handles, joints and pixels. Where texture completion
-/// (SPEC §2.5) marked pixels textured that are not opaque, they are written
+/// (docs/method.md §7.7) marked pixels textured that are not opaque, they are written
 /// opaque, so the grown puppet is what is saved. The folder is written as a
 /// temporary sibling and renamed into place; an existing DIR is replaced only
 /// if it is empty or holds a puppet.json.
@@ -14886,7 +15018,7 @@ inline void save_puppet(const Puppet& puppet, const std::string& dir) {
 
 namespace lpuppet {
 
-/// read_puppet() followed by build_puppet(): meshes and skinning weights (SPEC §1).
+/// read_puppet() followed by build_puppet(): meshes and skinning weights (docs/method.md §2).
 inline Puppet load_puppet(const std::string& dir, const BuildOptions& options = {}) {
   Puppet puppet = read_puppet(dir);
   build_puppet(puppet, options);
@@ -15098,7 +15230,7 @@ inline std::vector<KeyTiming> read_timing(const std::string& path, const std::ve
 // ---- end lpuppet/io/timing_io.hpp ----
 // ---- begin lpuppet/io/video_frames.hpp ----
 /// @file video_frames.hpp
-/// A video file as a source of target frames (SPEC §6): the video is decoded
+/// A video file as a source of target frames (docs/method.md §10): the video is decoded
 /// once, front to back (no seeking, which is unreliable across codecs), and
 /// every kept frame is held as lossless PNG bytes; load() decodes one frame
 /// with its character mask. A video has no alpha, so the mask comes from a
@@ -15180,10 +15312,13 @@ class VideoFrames {
                                    std::to_string(f.mask.height) + ", its frame " + shown + " is " +
                                    std::to_string(f.rgb.width) + "x" + std::to_string(f.rgb.height));
       if (character_pixel_count(f.mask) == 0) throw Error(mask_path, "empty mask: no character pixels");
+      check_target_frame(f, shown);
+      check_character_extent(f, mask_path, MaskOrigin::mask_file);
     } else {
       f.mask = mask_from_background(f.rgb, *source_.background, source_.background_tolerance);
+      check_target_frame(f, shown);
+      check_character_extent(f, shown, MaskOrigin::background, source_.background);
     }
-    check_target_frame(f, shown);
     return f;
   }
 
@@ -15286,8 +15421,8 @@ inline VideoFrames read_video_frames(const std::string& path, const VideoFrameOp
     const std::string shown = path + " frame " + std::to_string(index);
     const cv::Mat bgr = io_detail::video_frame_bgr8(raw);
     if (bgr.empty()) throw Error(shown, "unsupported pixel format");
-    if (static_cast<std::uint64_t>(bgr.cols) * static_cast<std::uint64_t>(bgr.rows) > io_detail::kMaxImagePixels)
-      throw Error(shown, "frame too large (" + std::to_string(bgr.cols) + "x" + std::to_string(bgr.rows) + " pixels)");
+    if (static_cast<std::uint64_t>(bgr.cols) * static_cast<std::uint64_t>(bgr.rows) > kMaxFramePixels)
+      throw Error(shown, "the frame is " + std::to_string(bgr.cols) + "x" + std::to_string(bgr.rows) + " px; lpuppet fits frames of at most 4.2 million pixels (2048x2048): scale the video down");
     VideoFrames::Kept kept;
     char digits[16];
     std::snprintf(digits, sizeof digits, "%06d", index);
@@ -15338,7 +15473,7 @@ inline bool is_video_path(const std::string& path) {
 /// alpha, so frames are composited over a background colour (white by
 /// default); an odd width or height is padded by one pixel of background
 /// (H.264 wants even sizes). The file is written to a temporary sibling and
-/// renamed into place by close() (SPEC §7: nothing half-written). With
+/// renamed into place by close() (docs/method.md §10: nothing half-written). With
 /// video_frames.hpp, the only lpuppet headers that include <opencv2/videoio.hpp>.
 /// Every failure throws lpuppet::Error(path, problem).
 
@@ -15508,7 +15643,7 @@ class VideoFileWriter {
 ///
 /// Canvases are OpenCV images in RGB order (never written by OpenCV's
 /// imwrite, so the BGR convention does not matter here): `shape` CV_8UC1
-/// 0/255, `color` CV_8UC3. Coordinates are reference pixels (SPEC §1);
+/// 0/255, `color` CV_8UC3. Coordinates are reference pixels (docs/method.md §2);
 /// primitives take sub-pixel positions.
 
 
@@ -15888,7 +16023,7 @@ struct CharacterOptions {
 struct GeneratedCharacter {
   CharacterKind kind = CharacterKind::articulated;
   std::uint64_t seed = 0;
-  /// What a user would hand over (SPEC §6): layers with names, images
+  /// What a user would hand over (docs/method.md §10): layers with names, images
   /// ("torso.png"...), depths, parents, handles on opaque pixels, joints within
   /// 3 px of opaque pixels of both layers. Not built: call built_puppet() or
   /// build_puppet(). Its centroid is already set (opaque_centroid).
@@ -16858,7 +16993,7 @@ inline ImageF over_background(const TruthFrame& f, float r, float g, float b) {
 ///
 /// Kinematics. Every handle gets a rigid world transform G_k (a rotation
 /// angle and where it takes one point); its parameters are θ_k = angle(G_k),
-/// t_k = G_k(h_k) − h_k, so that T_k = G_k (SPEC §1).
+/// t_k = G_k(h_k) − h_k, so that T_k = G_k (docs/method.md §2).
 /// - The root layer turns by the body rotation about its opaque centroid and
 ///   moves by the translation.
 /// - A child layer starts from its parent's local transform at its (first)

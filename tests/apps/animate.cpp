@@ -1,4 +1,4 @@
-// In-betweens (apps/animate.hpp, SPEC §4) on generated characters: the keys
+// In-betweens (apps/animate.hpp, docs/method.md §9) on generated characters: the keys
 // come back exactly, θ goes the shorter arc, hinges hold along the
 // in-betweens (where the chord of each handle's own translation opens them),
 // and in-betweens of keys fitted with an error stay within that error of the

@@ -1,4 +1,4 @@
-// Edit propagation (apps/propagate.hpp, SPEC §4, paper Figures 1 and 17) on
+// Edit propagation (apps/propagate.hpp, docs/method.md §9, paper Figures 1 and 17) on
 // drawings rendered from a generated character's true model, with the poses a
 // fit would give (a little off) and labels that follow the drawing: a
 // recoloured layer shows its new colour inside its labels and over most of

@@ -1,4 +1,4 @@
-// Motion transfer (apps/retarget.hpp, SPEC §4, paper Figure 16): onto the
+// Motion transfer (apps/retarget.hpp, docs/method.md §9, paper Figure 16): onto the
 // same puppet with the identity map every pose renders as the source's does;
 // onto a copy of the puppet scaled ×1.5 the renders are the source's scaled
 // ×1.5 (silhouette IoU); unmapped layers ride on their parent; a target of

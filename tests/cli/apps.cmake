@@ -84,7 +84,7 @@ file(READ ${W}/anim/poses.json after)
 if(NOT before STREQUAL after)
   message(FATAL_ERROR "a refused run changed ${W}/anim")
 endif()
-refused("fit: is a non-empty folder that is not an earlier output" ${W}/none
+refused("fit: is an output of lpuppet fit, not of lpuppet animate" ${W}/none
         ${LPUPPET} animate --puppet ${puppet} --poses ${poses} --out ${W}/fit)
 
 # ---- retarget ------------------------------------------------------------------

@@ -1,4 +1,4 @@
-// The baselines of SPEC §5 (fit/baselines.hpp): the single-layer ARAP model,
+// The baselines of docs/method.md §11 (fit/baselines.hpp): the single-layer ARAP model,
 // the layered rigid model and the identity model, their structure, and that
 // capture_pose fits them like any puppet.
 #include <doctest/doctest.h>

@@ -1,4 +1,4 @@
-// capture_pose (SPEC §2) end to end against ground truth on generated
+// capture_pose (docs/method.md §7) end to end against ground truth on generated
 // characters: pose error of the visible reference pixels, label IoU, the
 // confidence, progress and cancelling, determinism, the global scale, frames
 // of another size, and bad input.

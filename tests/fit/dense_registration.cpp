@@ -80,7 +80,7 @@ TEST_CASE("with correspondences, articulated and mixed characters are recovered 
       MESSAGE(std::string(to_string(kind)) << " trial " << trial << ": fitted " << e.mean << " px (max " << e.max << "), "
                               << rep.seconds << " s");
       CHECK(e.mean < 0.2);
-      // E_corrs is the mean over all correspondences (SPEC §2.2): the 20 of a
+      // E_corrs is the mean over all correspondences (docs/method.md §3): the 20 of a
       // layer weigh 1/#layers of the term, and a few margin pixels stay ~3 px off.
       CHECK(e.max < 3.0);
     }

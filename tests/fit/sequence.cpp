@@ -1,4 +1,4 @@
-// fit_sequence (SPEC §3): the fitting order against a brute-force spanning
+// fit_sequence (docs/method.md §8): the fitting order against a brute-force spanning
 // tree, the thumbnails' invariances, the job's outputs at 1, 2 and 4 threads,
 // the given order against a loop of capture_pose, corrections (start and
 // known poses), cancelling, bad input, and a video as the frames.

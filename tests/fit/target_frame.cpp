@@ -6,6 +6,8 @@
 #include <array>
 #include <lpuppet/fit/target_frame.hpp>
 #include <string>
+#include <utility>
+#include <vector>
 
 using namespace lpuppet;
 
@@ -132,8 +134,8 @@ TEST_CASE("mask_from_background: a character touching the border, and an empty i
 
 TEST_CASE("check_target_frame: sizes, channels and an empty mask, naming the file") {
   TargetFrame f;
-  f.rgb = plain(8, 6, {0.5f, 0.5f, 0.5f});
-  f.mask = Mask(8, 6, 1, 0);
+  f.rgb = plain(8, 8, {0.5f, 0.5f, 0.5f});
+  f.mask = Mask(8, 8, 1, 0);
   f.mask(3, 3) = 128;
   CHECK_NOTHROW(check_target_frame(f, "f.png"));
   CHECK(character_pixel_count(f.mask) == 1);
@@ -149,7 +151,7 @@ TEST_CASE("check_target_frame: sizes, channels and an empty mask, naming the fil
   what = error_of([&] { check_target_frame(g, "h.png"); });
   CHECK(has(what, "h.png"));
   CHECK(has(what, "8x5"));
-  CHECK(has(what, "8x6"));
+  CHECK(has(what, "8x8"));
 
   g = f;
   g.rgb = ImageF();
@@ -157,7 +159,19 @@ TEST_CASE("check_target_frame: sizes, channels and an empty mask, naming the fil
   CHECK(has(what, "i.png"));
 
   g = f;
-  g.rgb = ImageF(8, 6, 1, 0.5f);
+  g.rgb = ImageF(8, 8, 1, 0.5f);
   what = error_of([&] { check_target_frame(g, "j.png"); });
   CHECK(has(what, "j.png"));
+}
+
+TEST_CASE("check_target_frame: a frame smaller than kMinFrameSide on a side is refused, at any scale") {
+  for (const auto& [w, h] : std::vector<std::pair<int, int>>{{1, 1}, {3, 3}, {kMinFrameSide - 1, 40}, {40, kMinFrameSide - 1}}) {
+    TargetFrame f;
+    f.rgb = plain(w, h, {0.5f, 0.5f, 0.5f});
+    f.mask = Mask(w, h, 1, 255);
+    const std::string what = error_of([&] { check_target_frame(f, "s.png"); });
+    INFO(what);
+    CHECK(has(what, "s.png"));
+    CHECK(has(what, std::to_string(w) + "x" + std::to_string(h) + " px, too small"));
+  }
 }

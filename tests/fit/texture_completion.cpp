@@ -1,4 +1,4 @@
-// Texture completion (SPEC §2.5, fit/texture_completion.hpp) against ground
+// Texture completion (docs/method.md §7.7, fit/texture_completion.hpp) against ground
 // truth: a layer of the handed-over puppet lacks part of its drawing; a frame
 // shows it; the missing reference pixels it shows get its colours, nothing
 // already textured changes, and a second pass adds nothing.

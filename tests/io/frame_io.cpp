@@ -1,7 +1,7 @@
 // Tests of io/frame_io.hpp: a target frame read as an RGBA PNG, as RGB on a
 // background colour (flood fill from the border: enclosed background-coloured
 // pixels stay character) and as RGB + a mask file, and the errors, each
-// naming the file (SPEC §7: one line `file: problem`).
+// naming the file (docs/method.md §10: one line `file: problem`).
 #include <doctest/doctest.h>
 
 #include <cmath>
@@ -141,11 +141,16 @@ TEST_CASE("read_frame: RGB on a background colour, flood-filled from the border"
   CHECK(open_inside_px > 80);
   CHECK(character_pixel_count(f.mask) == ring_px + enclosed_px);
 
-  SUBCASE("another background colour: the white is then character too") {
+  SUBCASE("a background colour the border does not have: refused, naming the border's colour") {
     FrameSource black;
     black.background = std::array<float, 3>{0.f, 0.f, 0.f};
-    const TargetFrame g = read_frame(p, black);
-    CHECK(character_pixel_count(g.mask) == long(W) * H);
+    const std::string what = error_of([&] { read_frame(p, black); });
+    INFO(what);
+    CHECK(has(what, p));
+    CHECK(has(what, "100% of the frame"));
+    CHECK(has(what, "background colour 0,0,0"));
+    CHECK(has(what, "mostly 255,255,255"));
+    CHECK(has(what, "--background"));
   }
 }
 
@@ -260,5 +265,72 @@ TEST_CASE("read_frame: bad input throws lpuppet::Error naming the file") {
     INFO(what);
     CHECK(has(what, bg));
     CHECK(has(what, "empty"));
+  }
+}
+
+TEST_CASE("read_frame: a frame that cannot be fitted is refused before the fit, saying why") {
+  SUBCASE("smaller than kMinFrameSide on a side") {
+    const std::string p = path_of("tiny.png");
+    write_rgba_png(p, plain(3, 3, kInk), Mask(3, 3, 1, 255));
+    const std::string what = error_of([&] { read_frame(p); });
+    INFO(what);
+    CHECK(has(what, p));
+    CHECK(has(what, "3x3 px, too small"));
+    Mask a(kMinFrameSide, kMinFrameSide, 1, 0);
+    a(3, 3) = 255;
+    write_rgba_png(p, plain(kMinFrameSide, kMinFrameSide, kInk), a);
+    CHECK(character_pixel_count(read_frame(p).mask) == 1);
+  }
+  SUBCASE("an RGB frame read without a background colour or mask: the whole rectangle") {
+    const std::string p = path_of("opaque.png");
+    write_rgb_png(p, plain(40, 30, kWhite));
+    const std::string what = error_of([&] { read_frame(p); });
+    INFO(what);
+    CHECK(has(what, p));
+    CHECK(has(what, "no transparent pixels"));
+    CHECK(has(what, "--background R,G,B"));
+    CHECK(has(what, "--masks DIR"));
+  }
+  SUBCASE("a mask that covers the frame") {
+    const std::string p = path_of("covered.png"), m = path_of("covered.mask.png");
+    write_rgb_png(p, plain(40, 30, kWhite));
+    Mask all(40, 30, 1, 255);
+    all(0, 0) = 0;  // 1 pixel of 1200 background: still > 98 % character
+    write_mask_png(m, all);
+    FrameSource src;
+    src.mask_path = m;
+    const std::string what = error_of([&] { read_frame(p, src); });
+    INFO(what);
+    CHECK(has(what, m));
+    CHECK(has(what, "covers 99%"));
+  }
+  SUBCASE("a frame with transparent pixels keeps its alpha when given a background colour") {
+    const std::string p = path_of("alpha_and_background.png");
+    Mask a(20, 20, 1, 0);
+    for (int y = 5; y < 10; ++y)
+      for (int x = 5; x < 15; ++x) a(x, y) = 255;
+    write_rgba_png(p, plain(20, 20, kWhite), a);  // white, so the background colour would find nothing
+    FrameSource src;
+    src.background = kWhite;
+    MaskOrigin origin = MaskOrigin::background;
+    const TargetFrame f = read_frame(p, src, &origin);
+    CHECK(origin == MaskOrigin::alpha);
+    CHECK(f.mask.data == a.data);
+    write_rgba_png(p, plain(20, 20, kWhite), Mask(20, 20, 1, 255));  // opaque alpha: the colour is used
+    const std::string what = error_of([&] { read_frame(p, src); });
+    CHECK(has(what, "empty frame"));
+  }
+  SUBCASE("larger than kMaxFramePixels: refused from the PNG header, before decoding") {
+    // A header that claims 8000 x 8000 (and no pixel data): refused by size,
+    // not as a broken file, so the claim was read before any decoding.
+    const std::string p = path_of("huge.png");
+    const unsigned char head[] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n', 0, 0, 0, 13, 'I', 'H', 'D', 'R',
+                                  0, 0, 0x1f, 0x40, 0, 0, 0x1f, 0x40, 8, 6, 0, 0, 0};
+    std::ofstream(p, std::ios::binary).write(reinterpret_cast<const char*>(head), sizeof head);
+    const std::string what = error_of([&] { read_frame(p); });
+    INFO(what);
+    CHECK(has(what, p));
+    CHECK(has(what, "8000x8000 px"));
+    CHECK(has(what, "at most 4.2 million pixels"));
   }
 }

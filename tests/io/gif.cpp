@@ -88,7 +88,7 @@ TEST_CASE("many colours: one palette of 256, close, and the same frames give the
     for (int c = 0; c < 3; ++c) CHECK(byte(g.frames[0](x, 0, c)) >= 250);  // transparent pixels: the white background
 }
 
-TEST_CASE("transparent GIFs keep the opaque test of SPEC 1, and only changed rectangles differ") {
+TEST_CASE("transparent GIFs keep the opaque test (alpha >= 128), and only changed rectangles differ") {
   const std::string path = (gif_tmp() / "clear.gif").string();
   GifOptions o;
   o.transparent = true;

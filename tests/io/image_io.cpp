@@ -1,5 +1,5 @@
 // Tests of io/image_io.hpp: PNG reading (alpha, grey, 16-bit), writing
-// (atomic), masks, lossless PFM, and the errors (SPEC §7: one line naming the file).
+// (atomic), masks, lossless PFM, and the errors (docs/method.md §10: one line naming the file).
 #include <doctest/doctest.h>
 
 #include <cmath>

@@ -1,4 +1,4 @@
-// Tests of io/pose_io.hpp: poses as JSON (SPEC §7 poses.json), the points of
+// Tests of io/pose_io.hpp: poses as JSON (docs/method.md §10 poses.json), the points of
 // --track and tracks.json — round trips and validation messages.
 #include <doctest/doctest.h>
 
@@ -135,8 +135,8 @@ TEST_CASE("pose_io: pose_from_json validation") {
     CHECK_HAS(err(j), "field \"scale\" is 0");
     j["scale"] = -1.0;
     CHECK_HAS(err(j), "field \"scale\"");
-    j.erase("scale");
-    CHECK_HAS(err(j), "missing field \"scale\"");
+    j.erase("scale");  // optional: the reference scale
+    CHECK(pose_from_json(p, j, "pose.json").scale == 1.0);
   }
   SUBCASE("unknown field") {
     j["energy"] = 1;
@@ -180,7 +180,7 @@ TEST_CASE("pose_io: poses.json round trip and format") {
     CHECK(back[i].confidence == frames[i].confidence);
     CHECK(back[i].seconds == frames[i].seconds);
   }
-  // SPEC §7: {"frames": [{"image", "parent", "scale", "layers", "energy", "confidence", "seconds"}]}
+  // docs/method.md §10: {"frames": [{"image", "parent", "scale", "layers", "energy", "confidence", "seconds"}]}
   const std::string text = read_text(path);
   const json j = json::parse(text);
   REQUIRE(j.is_object());
@@ -198,11 +198,12 @@ TEST_CASE("pose_io: poses.json round trip and format") {
 
   SUBCASE("optional fields default") {
     write_text(pose_tmp() / "min.json",
-               R"({"frames": [{"image": "a.png", "scale": 1, "layers": {"torso": [[0,0,0],[0,0,0]],
+               R"({"frames": [{"image": "a.png", "layers": {"torso": [[0,0,0],[0,0,0]],
                   "arm.L": [[0,0,0]], "t\u00eate": [[0.5,1,2]]}}]})");
     const auto f = read_poses((pose_tmp() / "min.json").string(), p);
     REQUIRE(f.size() == 1);
     CHECK(f[0].parent.empty());
+    CHECK(f[0].pose.scale == 1.0);
     CHECK(f[0].energy == 0);
     CHECK(f[0].pose.layers[2][0] == 0.5);
   }
@@ -294,4 +295,24 @@ TEST_CASE("pose_io: track points and tracks.json") {
     const json j = json::parse(read_text(out));
     CHECK(j["frames"][0]["points"][0] == json::array({1.25, 2.0}));
   }
+}
+
+TEST_CASE("pose_io: angles are written in (-pi, pi], the same rotation") {
+  const Puppet p = test_puppet();
+  Pose pose = Pose::reference(p);
+  const double pi = 3.14159265358979323846;
+  pose.layers[0][0] = 8.0;            // a fit that turned more than a full turn
+  pose.layers[0][3] = -pi;            // -pi is written as pi
+  pose.layers[1][0] = -7.5;
+  const json j = pose_to_json(p, pose);
+  const double a = j["layers"]["torso"][0][0], b = j["layers"]["torso"][1][0], c = j["layers"]["arm.L"][0][0];
+  for (double v : {a, b, c}) {
+    CHECK(v > -pi);
+    CHECK(v <= pi);
+  }
+  CHECK(a == doctest::Approx(8.0 - 2 * pi));
+  CHECK(b == doctest::Approx(pi));
+  CHECK(c == doctest::Approx(-7.5 + 2 * pi));
+  CHECK(std::cos(a) == doctest::Approx(std::cos(8.0)));
+  CHECK(std::sin(a) == doctest::Approx(std::sin(8.0)));
 }

@@ -1,4 +1,4 @@
-// Tests of io/puppet_io.hpp: the puppet folder of SPEC §6 — reading, every
+// Tests of io/puppet_io.hpp: the puppet folder of docs/method.md §10 — reading, every
 // validation (one-line messages naming the file and the problem), the
 // read→save→read round trip, atomic saving, and a fuzz test: no byte string
 // makes read_puppet crash, hang, or throw anything but lpuppet::Error.
@@ -113,7 +113,7 @@ std::string text_error(const std::string& text) {
 
 }  // namespace
 
-TEST_CASE("puppet_io: read_puppet reads the SPEC §6 format") {
+TEST_CASE("puppet_io: read_puppet reads the docs/method.md §10 format") {
   const fs::path dir = make_puppet("valid", kValid);
   const Puppet p = read_puppet(dir.string());
   CHECK(p.width == W);
@@ -493,7 +493,7 @@ TEST_CASE("puppet_io: read -> save -> read round trip") {
     CHECK(lb.textured.data == la.textured.data);
   }
   CHECK(b.centroid == a.centroid);
-  // The written JSON is the format of SPEC §6, with the names as they are.
+  // The written JSON is the format of docs/method.md §10, with the names as they are.
   const json j = json::parse(std::ifstream(out / "puppet.json"));
   CHECK(j["layers"][2]["name"] == "arm.L");
   CHECK(j["layers"][1]["parent"] == "torso");

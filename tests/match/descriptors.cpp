@@ -335,3 +335,26 @@ TEST_CASE("descriptors: SIFT windows of a tiny character are floored (cv::SIFT c
   }
   CHECK(first.rows() == static_cast<Eigen::Index>(k.size()));
 }
+
+TEST_CASE("descriptors: a character of a few pixels (a crop smaller than SIFT's window) is described, finite") {
+  // cv::SIFT corrupts the heap on images of a few pixels; the crop is padded
+  // first (the sanitizer build checks that no memory is touched out of bounds).
+  for (int side : {1, 2, 3, 5, 8, 20}) {
+    const int W = side + 4, H = side + 4;
+    ImageF rgb(W, H, 3, 0.8f);
+    Mask mask(W, H, 1, 0);
+    for (int y = 2; y < 2 + side; ++y)
+      for (int x = 2; x < 2 + side; ++x) {
+        mask(x, y) = 255;
+        rgb(x, y, 0) = 0.2f + 0.6f * static_cast<float>((x + y) % 2);
+      }
+    const CharacterImage ci = prepare_character(rgb, mask);
+    std::vector<Keypoint> k(1);
+    k[0].pos = Vec2d(2 + 0.5 * side, 2 + 0.5 * side);
+    k[0].angle = 0.3;
+    const Eigen::MatrixXf F = describe_keypoints(ci, k);
+    INFO("side " << side);
+    CHECK(F.rows() == 1);
+    CHECK(F.allFinite());
+  }
+}

@@ -180,7 +180,7 @@ TEST_CASE("keypoints: the orientation turns with the image (90° rotations, exac
   CHECK(ca.diagonal == doctest::Approx(cb.diagonal));
   const OrientationField fa = orientation_field(ca, o), fb = orientation_field(cb, o);
   const std::vector<Keypoint> k = detect_keypoints(ca, o);
-  // Clockwise on screen by 90°: (x, y) ↦ (H − 1 − y, x), and θ ↦ θ + π/2 (SPEC §1).
+  // Clockwise on screen by 90°: (x, y) ↦ (H − 1 − y, x), and θ ↦ θ + π/2 (docs/method.md §2).
   const int H = d.rgb.rows;
   int close = 0;
   for (const Keypoint& kp : k) {

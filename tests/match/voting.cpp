@@ -140,7 +140,7 @@ Precision precision(const Scene& s, const ImageMatch& m) {
   return p;
 }
 
-/// Ground-truth precision over a few scenes, for the default voting and for SPEC's literal one.
+/// Ground-truth precision over a few scenes, for the default voting and for the paper's literal one.
 void check_precision(const std::string& name, const std::vector<Scene>& scenes) {
   Precision d, paper;
   for (const Scene& s : scenes) {
@@ -157,7 +157,7 @@ void check_precision(const std::string& name, const std::vector<Scene>& scenes) 
   const double n = static_cast<double>(scenes.size());
   MESSAGE(name << " targets (" << scenes.size() << " scenes), precision within 3 px: raw nearest neighbour "
                << d.raw / n << " (the half nearest in descriptor space: " << d.raw_top / n << "); after voting, top half by ω "
-               << d.vote_top / n << ", top quarter " << d.vote_quarter / n << "; SPEC's literal voting (MatchOptions::paper()): top half "
+               << d.vote_top / n << ", top quarter " << d.vote_quarter / n << "; the paper's literal voting (MatchOptions::paper()): top half "
                << paper.vote_top / n << ", top quarter " << paper.vote_quarter / n);
   CHECK(d.vote_top / n >= d.raw / n + 0.20);
   CHECK(d.vote_top / n >= d.raw_top / n + 0.20);
@@ -222,7 +222,7 @@ TEST_CASE("voting: a known similarity is recovered from mutual pairs among decoy
       w.row(i).maxCoeff(&j);
       right += s.compatible(i, j) == s.partner[static_cast<std::size_t>(i)];
     }
-    const std::string name = o.score == VoteScore::paper ? "SPEC's literal voting" : "default voting";
+    const std::string name = o.score == VoteScore::paper ? "the paper's literal voting" : "default voting";
     MESSAGE(name << ": corr(q) is the true partner for " << right << " of 300 (half of them drawn as mutual pairs)");
     CHECK(right >= 285);
   }

@@ -1,4 +1,4 @@
-// Tests of the self-written layer mesher (SPEC §1 "Meshing").
+// Tests of the self-written layer mesher (docs/method.md §2 "Meshing").
 #include <doctest/doctest.h>
 
 #include <lpuppet/model/triangulate.hpp>

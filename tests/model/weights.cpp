@@ -1,5 +1,5 @@
 // Tests of model/weights.hpp: cotangent Laplacian, lumped mass and bounded
-// biharmonic weights (SPEC §1, Jacobson et al. 2011).
+// biharmonic weights (docs/method.md §2, Jacobson et al. 2011).
 #include <doctest/doctest.h>
 
 #include <Eigen/Cholesky>

@@ -164,7 +164,7 @@ TEST_CASE("layer confidence (Eq. 12): window mean of the colour difference, empt
     }
   LayerSegmentationOptions o;
   REQUIRE(o.window == 5);
-  o.window_sigma = 0;  // every point of the window alike, as SPEC §2.3 writes it
+  o.window_sigma = 0;  // every point of the window alike, as docs/method.md §6 writes it
   const std::vector<ImageF> c = layer_confidences(p, pose, rgb, mask, o);
   REQUIRE(c.size() == 1);
   // Window columns 20..30: one column of 11 differs by 0.3 (rows outside the
@@ -183,7 +183,7 @@ TEST_CASE("layer confidence (Eq. 12): window mean of the colour difference, empt
   // Columns 31..39 differ by 0.3, columns 40 and 41 are empty.
   CHECK(c[0](36, 20) == doctest::Approx(1.0 - (9 * 0.3 + 2) / 11).epsilon(1e-5));
 
-  // The plain mean of SPEC §2.3 (no empties): fully confident up to n px out.
+  // The plain mean of docs/method.md §6 (no empties): fully confident up to n px out.
   o.empty_penalty = false;
   const std::vector<ImageF> plain = layer_confidences(p, pose, rgb, mask, o);
   CHECK(plain[0](22, 20) == doctest::Approx(1.0).epsilon(1e-6));
@@ -593,7 +593,7 @@ TEST_CASE("segment_layers: w_pair decides the thin slivers of the layers behind"
   // A layer behind shows, beside the one in front, slivers a few px wide that
   // hold little but its outline, of the outline colour of the front layer: no
   // colour edge or contour makes the cut between them cheap (Eq. 13), and at
-  // w_pair = 7 (SPEC §2.3) a cut through flat colour costs about 5 a pixel of
+  // w_pair = 7 (docs/method.md §6) a cut through flat colour costs about 5 a pixel of
   // its length while the unary (Eq. 11) gains at most w_unary = 1 a pixel of
   // the sliver, so the front layer takes them. A weaker pairwise term keeps
   // them at the true pose and loses the outlines when the pose is off.

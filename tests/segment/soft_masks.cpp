@@ -225,7 +225,7 @@ TEST_CASE("soft masks against the true layer regions: true pose and perturbed po
     // The soft masks recover a good part of the recall the hard labels miss.
     const double hard_recall = double(hard_hits) / true_px, soft_recall = double(soft_hits) / true_px;
     CHECK(soft_recall - hard_recall > (perturb ? 0.2 : 0.5) * (1 - hard_recall));
-    // ... at a bounded cost (SPEC §2.4 asks for at most 2x: not reached, see
+    // ... at a bounded cost (docs/method.md §6.6 asks for at most 2x: not reached, see
     // the messages; 2.6x at the true pose, 2.5x at the perturbed one).
     CHECK(ratio < 3.0);
     CHECK(double(soft_hits) / soft_px > 0.85);

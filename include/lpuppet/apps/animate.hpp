@@ -1,6 +1,6 @@
 #pragma once
 /// @file animate.hpp
-/// In-betweens (SPEC §4, paper §7 and Figure 15): poses between fitted key
+/// In-betweens (docs/method.md §9, paper §7 and Figure 15): poses between fitted key
 /// poses. Per handle, θ is interpolated along the shorter arc, the
 /// translations and the global scale (in log) linearly or along a Catmull–Rom
 /// spline through the keys, each key with a hold and an easing of the motion

@@ -1,6 +1,6 @@
 #pragma once
 /// @file propagate.hpp
-/// Edit propagation (SPEC §4, paper §7 and Figures 1 and 17): a layer's
+/// Edit propagation (docs/method.md §9, paper §7 and Figures 1 and 17): a layer's
 /// drawing is changed once, in the reference frame, and the change is carried
 /// into every fitted frame through the fitted deformation, where the fit
 /// labels that layer; the rest of the drawing is left as it is.
@@ -25,7 +25,7 @@
 ///   warped new drawing is opaque;
 /// - labelled with a layer nearer than L: untouched (it hides L).
 /// The new shape moves with L's mesh, which covers the old shape plus a
-/// margin (SPEC §1); new pixels beyond the mesh do not show.
+/// margin (docs/method.md §2); new pixels beyond the mesh do not show.
 #include <Eigen/Core>
 #include <algorithm>
 #include <array>

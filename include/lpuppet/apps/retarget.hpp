@@ -1,6 +1,6 @@
 #pragma once
 /// @file retarget.hpp
-/// Motion transfer (SPEC §4, paper §7 and Figure 16): the poses of a source
+/// Motion transfer (docs/method.md §9, paper §7 and Figure 16): the poses of a source
 /// puppet carried to a target puppet through a map between their handles.
 /// Each mapped handle's motion relative to the reference pose (its θ, and its
 /// translation times the ratio of the puppets' sizes) is given to its target

@@ -1,7 +1,7 @@
 #pragma once
 /// @file geometry.hpp
 /// 2-D rotations and points, templated on the scalar. R(θ) = [cos −sin; sin cos]
-/// applied to (x, y) with y down: a positive θ turns clockwise on screen (SPEC §1).
+/// applied to (x, y) with y down: a positive θ turns clockwise on screen (docs/method.md §2).
 #include <Eigen/Core>
 #include <cmath>
 

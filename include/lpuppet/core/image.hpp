@@ -2,7 +2,7 @@
 /// @file image.hpp
 /// A plain row-major image with interleaved channels, and bilinear sampling
 /// templated on the scalar so that dual numbers carry sub-pixel derivatives.
-/// Coordinates: integer (x, y) at pixel centres, x right, y down (SPEC §1).
+/// Coordinates: integer (x, y) at pixel centres, x right, y down (docs/method.md §2).
 #include <cmath>
 #include <cstdint>
 #include <vector>
@@ -38,7 +38,7 @@ struct Image {
 };
 
 using ImageF = Image<float>;         ///< colours in [0, 1]
-using Mask = Image<std::uint8_t>;    ///< 0..255; opaque where >= 128 (SPEC §1)
+using Mask = Image<std::uint8_t>;    ///< 0..255; opaque where >= 128 (docs/method.md §2)
 using LabelImage = Image<int>;       ///< per-pixel index, -1 for none
 
 
@@ -70,7 +70,7 @@ void sample_bilinear(const Image<P>& img, const S& x, const S& y, S* out) {
   }
 }
 
-/// Whether a mask pixel is opaque (alpha >= 128, SPEC §1).
+/// Whether a mask pixel is opaque (alpha >= 128, docs/method.md §2).
 inline bool opaque(const Mask& alpha, int x, int y) { return alpha(x, y) >= 128; }
 
 /// The mean position of the opaque pixels of a mask (>= 128), looking at every

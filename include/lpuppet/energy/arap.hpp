@@ -1,13 +1,13 @@
 #pragma once
 /// @file arap.hpp
-/// E_arap (paper Eq. 10, SPEC §2.2): per face f of a layer, with λ, γ the
+/// E_arap (paper Eq. 10, docs/method.md §3): per face f of a layer, with λ, γ the
 /// singular values of its 2×2 deformation gradient F,
 ///   E_f = λ² + λ⁻² + γ² + γ⁻² = ‖F‖² (1 + 1/det(F)²),
 /// minimal (= 4) exactly for rotations, infinite for an inverted face.
 /// Without an SVD it splits into three squares (F = [a b; c d], J = det F > 0):
 ///   E_f − 4 = ((a − d)² + (b + c)²)(1 + 1/J²) + 2 (√J − 1/√J)²,
 /// the residuals a least-squares solver needs. The term is the rest-area
-/// weighted mean over the faces [choice, SPEC §2.2].
+/// weighted mean over the faces [choice, docs/method.md §3].
 #include <Eigen/Core>
 #include <Eigen/LU>
 #include <array>

@@ -1,6 +1,6 @@
 #pragma once
 /// @file color.hpp
-/// E_color (paper Eq. 8, SPEC §2.2): over the opaque reference pixels x of a
+/// E_color (paper Eq. 8, docs/method.md §3): over the opaque reference pixels x of a
 /// layer visible in the current render,
 ///   E_pixel = m ‖I_l(x) − f(P(Θ, x))‖² / 3 + (1 − m),
 /// m the target mask at P(Θ, x) (bilinear), colours in [0, 1], E_pixel = 0
@@ -74,7 +74,7 @@ struct ColorElement {
   }
 };
 
-/// E_pixel exactly as SPEC §2.2 writes it.
+/// E_pixel exactly as docs/method.md §3 writes it.
 inline double color_pixel_energy(const ColorTarget& t, int level, const std::array<float, 3>& colour, const Vec2d& p) {
   if (!(p.x() >= -0.5 && p.y() >= -0.5 && p.x() <= t.width() - 0.5 && p.y() <= t.height() - 0.5)) return 0.0;
   double f[3], m;
@@ -95,7 +95,7 @@ inline std::vector<Vec2d> opaque_pixels(const Layer& layer) {
 }
 
 /// The opaque reference pixels of layer l that are visible in a rendering of
-/// the puppet at `pose` (SPEC §2.2: hidden pixels are skipped).
+/// the puppet at `pose` (docs/method.md §3: hidden pixels are skipped).
 inline std::vector<Vec2d> visible_reference_pixels(const Puppet& puppet, const Pose& pose, int l,
                                                    const Rendering& rendering, const MeshLocator& locator) {
   std::vector<Vec2d> out;

@@ -1,7 +1,7 @@
 #pragma once
 /// @file correspondence.hpp
-/// E_corrs (SPEC §2.2): Σ_q ω(q, corr q) ‖P(Θ, q) − corr(q)‖², q reference
-/// points of the layer, P including the global scale (SPEC §1); the mean over
+/// E_corrs (docs/method.md §3): Σ_q ω(q, corr q) ‖P(Θ, q) − corr(q)‖², q reference
+/// points of the layer, P including the global scale (docs/method.md §2); the mean over
 /// the correspondences.
 #include <array>
 #include <cmath>
@@ -52,7 +52,7 @@ inline double correspondence_energy(const Puppet& puppet, const Pose& pose, cons
   return sum / static_cast<double>(corrs.size());
 }
 
-/// Adds the share of τ_corrs E_corrs (the mean over all `corrs`, SPEC §2.2) that the correspondences of one layer carry.
+/// Adds the share of τ_corrs E_corrs (the mean over all `corrs`, docs/method.md §3) that the correspondences of one layer carry.
 /// @param scale  the global scale's parameter block (1 value), or null to keep s = 1
 inline void add_correspondence_residuals(Problem& problem, const Puppet& puppet, int layer, const MeshLocator& locator,
                                          double* params, double* scale, const std::vector<Correspondence>& corrs,

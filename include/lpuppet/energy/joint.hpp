@@ -1,6 +1,6 @@
 #pragma once
 /// @file joint.hpp
-/// E_joint (SPEC §2.2): for each joint j of a layer to its parent,
+/// E_joint (docs/method.md §3): for each joint j of a layer to its parent,
 /// ‖P_parent(Θ, j) − P_child(Θ, j)‖²; for a welded joint the compared vectors
 /// are [x, y, r·θ], θ the local rotation of each skinned layer at the joint
 /// (Σ_i w_i(j) θ_i) and r = 10 % of the child's bounding-box diagonal [choice].

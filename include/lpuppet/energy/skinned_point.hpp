@@ -1,6 +1,6 @@
 #pragma once
 /// @file skinned_point.hpp
-/// A reference point of a layer, followed through LBS (SPEC §1): its blended
+/// A reference point of a layer, followed through LBS (docs/method.md §2): its blended
 /// handle weights, so that P(Θ, x) = Σ_i w_i(x) T_i(x) and the local angle
 /// Σ_i w_i(x) θ_i can be evaluated with their derivatives.
 #include <Eigen/Core>
@@ -22,7 +22,7 @@ struct SkinnedPoint {
 };
 
 /// The skinned point of a layer at reference position x (located on its mesh;
-/// off the mesh: the affine extension of the nearest face, SPEC §1).
+/// off the mesh: the affine extension of the nearest face, docs/method.md §2).
 inline SkinnedPoint make_skinned_point(const Layer& layer, const MeshLocator& locator, const Vec2d& x,
                                        int block = 0, bool scaled = true) {
   SkinnedPoint p;

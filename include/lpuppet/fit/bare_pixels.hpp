@@ -1,6 +1,6 @@
 #pragma once
 /// @file bare_pixels.hpp
-/// [choice] E_bare, a term beyond SPEC §2.2: the character pixels that the
+/// [choice] E_bare, a term beyond docs/method.md §3: the character pixels that the
 /// puppet leaves bare. E_color (Eq. 8) runs over the puppet's own pixels and
 /// charges those that land off the character (its 1 − m), but asks nothing
 /// of the character pixels no layer reaches: a deformable layer fitted

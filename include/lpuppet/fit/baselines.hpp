@@ -1,6 +1,6 @@
 #pragma once
 /// @file baselines.hpp
-/// The baselines of SPEC §5 (paper §6.3), as puppets fitted by the same code:
+/// The baselines of docs/method.md §11 (paper §6.3), as puppets fitted by the same code:
 /// - single-layer ARAP (after Sýkora et al. 2009): one layer for the whole
 ///   character (the reference composite), handles on a regular grid;
 /// - layered rigid (after GOTT, Zhu et al. 2016): every layer one handle.

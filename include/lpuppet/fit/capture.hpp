@@ -1,6 +1,6 @@
 #pragma once
 /// @file capture.hpp
-/// Capturing the pose of one frame (paper §4, SPEC §2): repeat
+/// Capturing the pose of one frame (paper §4, docs/method.md §7): repeat
 ///   sparse correspondence (§2.1: the reference drawing, then the puppet as
 ///     the last fit posed it, matched to the frame; per layer from the second
 ///     iteration on)
@@ -37,15 +37,15 @@
 
 namespace lpuppet {
 
-/// Every parameter of SPEC §2, with its default.
+/// Every parameter of docs/method.md §7, with its default.
 struct CaptureOptions {
-  int max_iterations = 12;            ///< SPEC §2: it = 1..12
+  int max_iterations = 12;            ///< docs/method.md §7: it = 1..12
   double convergence_px = 0.05;       ///< stop when no vertex moved more than this in an iteration
   /// [choice] Which vertices the convergence test (and rematch_until_px)
   /// looks at: only those the frame shows, i.e. whose pixel the hard
   /// segmentation gives to their own layer. A hidden limb has no colour and
   /// few matches to hold it and creeps by a pixel an iteration without
-  /// changing a visible pixel; counting it (SPEC §2 literally: every vertex,
+  /// changing a visible pixel; counting it (docs/method.md §7 literally: every vertex,
   /// `false`) keeps nearly every frame at 12 iterations for no gain in
   /// accuracy (bench_accuracy, iterations-4 against lpuppet).
   bool converge_on_visible_vertices = true;
@@ -65,7 +65,7 @@ struct CaptureOptions {
   /// 1.21 → 1.12 px and a median of 2.50 → 1.42 s a frame (8 → 4
   /// iterations), the other kinds within 0.01 px and 10–20 % faster.
   double settled_mean_px = 0.1;
-  double tau_color_per_iteration = 3; ///< τ_color = 3·it (SPEC §2.2)
+  double tau_color_per_iteration = 3; ///< τ_color = 3·it (docs/method.md §3)
   /// Coarse-to-fine levels of the first iteration (1 + blurred copies, σ = 2^k);
   /// later iterations start near the answer and use `refine_levels`.
   int levels = 4;
@@ -116,7 +116,7 @@ struct CaptureOptions {
   /// 1.2× the median seconds a frame; after 3 or 4, mixed 1.12 and 1.03 px.
   int rematch_iterations = 6;
   /// [choice] robust loss on the correspondence term: Cauchy with this scale
-  /// in px (0: plain squares as SPEC §2.2 writes E_corrs). A wrong match then
+  /// in px (0: plain squares as docs/method.md §3 writes E_corrs). A wrong match then
   /// pulls with a bounded force instead of one that grows with its error; a fit
   /// that this leaves doubtful is retried with plain squares.
   double correspondence_loss_px = 5;
@@ -185,7 +185,7 @@ struct CaptureProgress {
 /// reports its iterations again from 1.
 using CaptureCallback = std::function<bool(const CaptureProgress&)>;
 
-/// The terms of E(Θ) (SPEC §2.2) at the fitted pose, each the mean over its
+/// The terms of E(Θ) (docs/method.md §3) at the fitted pose, each the mean over its
 /// elements summed over layers, E_bare (bare_pixels.hpp) over the pairs of
 /// the last iteration (made from the pose before its solve, so not 0 at a
 /// fit that now covers the character), and the weighted total. tau_bare is
@@ -354,7 +354,7 @@ inline std::vector<Correspondence> to_correspondences(const ImageMatch& m, const
 }  // namespace capture
 }  // namespace detail
 
-/// The energy terms of SPEC §2.2 at a pose.
+/// The energy terms of docs/method.md §3 at a pose.
 /// @param layer_targets  per layer the target of its colour term (null or empty: `target`)
 /// @param bare_pairs     E_bare's pairs (bare_pixel_pairs; empty: E_bare = 0)
 inline EnergyTerms energy_terms(const Puppet& puppet, const Pose& pose, const ColorTarget& target,
@@ -405,7 +405,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 }  // namespace capture
 }  // namespace detail
 
-/// Fits the puppet, from `start`, to one frame (SPEC §2).
+/// Fits the puppet, from `start`, to one frame (docs/method.md §7).
 /// [choice] A fit whose confidence is below options.retry_below_confidence is
 /// tried again, each for retry_iterations, until one is confident: from
 /// `start` by colour alone (retry_without_correspondences) and with plain

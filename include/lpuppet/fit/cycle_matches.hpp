@@ -1,8 +1,8 @@
 #pragma once
 /// @file cycle_matches.hpp
-/// Cycle consistency over the frames of a job (paper §5, SPEC §3): the
+/// Cycle consistency over the frames of a job (paper §5, docs/method.md §8): the
 /// reference drawing and every frame described once, matched pairwise
-/// (SPEC §2.1), the pairwise ω stacked and projected onto a non-negative
+/// (docs/method.md §5), the pairwise ω stacked and projected onto a non-negative
 /// low-rank A Aᵀ (match/cycle_consistency.hpp), and the improved ω of each
 /// (reference, frame) pair turned into the sparse correspondences of that
 /// frame's first iteration.
@@ -92,7 +92,7 @@ inline std::vector<std::pair<int, int>> cycle_pairs(const Eigen::MatrixXd& dista
   return out;
 }
 
-/// Cycle-consistent first matches of every frame of a job (SPEC §3).
+/// Cycle-consistent first matches of every frame of a job (docs/method.md §8).
 /// @param puppet     the puppet (its reference drawing is image 0)
 /// @param load       reads frame i (0-based)
 /// @param frames     the number of frames

@@ -1,6 +1,6 @@
 #pragma once
 /// @file dense_registration.hpp
-/// Dense registration (paper §4.2, SPEC §2.2): minimise
+/// Dense registration (paper §4.2, docs/method.md §3): minimise
 ///   E(Θ) = τ_corrs E_corrs + τ_color E_color + τ_joint E_joint + τ_arap E_arap
 /// (+ τ_bare E_bare, fit/bare_pixels.hpp, where capture_pose gives its pairs)
 /// layer by layer in tree order, each parent held fixed for its children's
@@ -194,17 +194,17 @@ inline double coverage_reward(const Puppet& puppet, const LayerColorPoints& cp, 
 }
 
 struct DenseRegistrationOptions {
-  double tau_color = 3.0;   ///< τ_color (SPEC §2.2: 3·it in iteration it)
+  double tau_color = 3.0;   ///< τ_color (docs/method.md §3: 3·it in iteration it)
   double tau_corrs = 1.0;   ///< τ_corrs
   double tau_joint = 1.0;   ///< τ_joint
   double tau_arap = 1.0;    ///< τ_arap
   /// [choice] Cauchy loss on each correspondence with this scale in px (0: the
-  /// plain squares of SPEC §2.2); a wrong match then pulls with bounded force.
+  /// plain squares of docs/method.md §3); a wrong match then pulls with bounded force.
   double correspondence_loss_px = 0;
   /// Coarse-to-fine: the levels of the ColorTarget used, coarsest first
   /// (all its levels by default, down to 0, the frame itself).
   int coarsest_level = -1;
-  /// Solve the global scale (SPEC §1). Colour alone cannot tell the root's
+  /// Solve the global scale (docs/method.md §2). Colour alone cannot tell the root's
   /// scale (a shrunken root hides its occluded and boundary pixels), so [choice]:
   /// the scale starts from the ratio of the character's areas in the target and
   /// in the current render (or the sparse matches': match_scale_tolerance), is
@@ -298,7 +298,7 @@ struct DenseRegistrationOptions {
   /// on the finest level (the same energy, every block free).
   bool joint_refinement = true;
   /// [choice] Each solve stops when the cost changes by less than 1e-5 of
-  /// itself (or the step by 1e-5 of the parameters): the loop of SPEC §2
+  /// itself (or the step by 1e-5 of the parameters): the loop of docs/method.md §7
   /// solves again with new matches, masks and τ_color, so the last digits of
   /// one solve are not worth their iterations. Against 1e-7 (bench_accuracy,
   /// 5 seeds × 6 frames a kind): 10–35 % less time a frame, the same errors
@@ -322,7 +322,7 @@ struct DenseRegistrationReport {
 /// Registers the puppet to a target frame, starting from `start`.
 /// @param target         the frame and the character mask, with blurred levels
 /// @param layer_targets  optional, per layer: a target with that layer's soft mask
-///                       (SPEC §2.4; null entries or an empty vector: `target`)
+///                       (docs/method.md §6.6; null entries or an empty vector: `target`)
 /// @param corrs          sparse correspondences (may be empty)
 /// @return the registered pose
 inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorTarget& target,
@@ -427,7 +427,7 @@ inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorT
       if (problem.residual_blocks().empty()) return false;
       SolverOptions so = options.solver;
       if (layer.handle_count() > 1) {
-        // Reject a step that inverts a face (SPEC §2.2).
+        // Reject a step that inverts a face (docs/method.md §3).
         so.step_check = [&layer, params] {
           Eigen::Matrix<double, Eigen::Dynamic, 2> V;
           skin_vertices<double>(layer, params, V);

@@ -1,12 +1,12 @@
 #pragma once
 /// @file sequence.hpp
-/// Many frames as one job (paper §5, SPEC §3):
+/// Many frames as one job (paper §5, docs/method.md §8):
 ///   every frame read once and reduced to a thumbnail
 ///   → the fitting order: the minimum spanning tree of the L2 distances
 ///     between the thumbnails of the reference and the frames, rooted at the
 ///     reference (or the given order, a chain)
 ///   → each frame fitted (capture_pose) from its tree parent's fit, seeing the
-///     texture completed (SPEC §2.5) by the frames of the tree's earlier
+///     texture completed (docs/method.md §7.7) by the frames of the tree's earlier
 ///     levels (or by its ancestors only), the frames of a level (or of
 ///     different subtrees) at once on several threads
 ///   → the puppet's texture completed by every frame, merged breadth first.
@@ -39,7 +39,7 @@ namespace lpuppet {
 
 /// In which order the frames are fitted, and so which fit each starts from.
 enum class FittingOrder {
-  tree,   ///< SPEC §3: the minimum spanning tree of image distances, rooted at the reference
+  tree,   ///< docs/method.md §8: the minimum spanning tree of image distances, rooted at the reference
   given,  ///< the order given, each frame after the previous one (a chain)
 };
 
@@ -49,7 +49,7 @@ enum class FrameStart {
   reference,  ///< the reference pose: every frame on its own (the tree is a star)
 };
 
-/// Whose texture completion (SPEC §2.5) a frame sees.
+/// Whose texture completion (docs/method.md §7.7) a frame sees.
 enum class TextureSharing {
   /// Every frame of the earlier levels of the tree (nearer the reference),
   /// ancestors included; the frames of one level are fitted at once, a level
@@ -67,14 +67,14 @@ struct SequenceOptions {
   /// its mask (so that the order does not depend on where in the frame, or at
   /// what size, the character is drawn).
   int thumbnail_size = 48;
-  bool complete_texture = true;  ///< SPEC §2.5, frame by frame along the tree
+  bool complete_texture = true;  ///< docs/method.md §7.7, frame by frame along the tree
   TextureSharing texture_sharing = TextureSharing::earlier_levels;
   /// Threads for the whole job: frames of different subtrees are fitted at
   /// once, and a frame alone gets them for its own matching and solves. The
   /// results do not depend on it.
   int threads = 1;
   CaptureOptions capture;  ///< each frame's fit (its `threads` is set by the job)
-  /// SPEC §3: the first iteration of each frame matches the reference
+  /// docs/method.md §8: the first iteration of each frame matches the reference
   /// drawing with ω made cycle consistent over the job's images
   /// (cycle_matches.hpp), instead of matching the frame alone.
   bool cycle_consistency = false;
@@ -240,7 +240,7 @@ inline Eigen::MatrixXd thumbnail_distances(const std::vector<Eigen::VectorXf>& t
   return d;
 }
 
-/// The fitting tree over the frames (SPEC §3).
+/// The fitting tree over the frames (docs/method.md §8).
 /// @param distances  (n+1) by (n+1) image distances, node 0 the reference, then the frames
 /// @param order      tree: their minimum spanning tree; given: a chain
 /// @return per frame (n of them) its parent frame, −1 the reference
@@ -279,7 +279,7 @@ inline std::vector<int> breadth_first_order(const std::vector<int>& parent) {
 
 // ---- the job ---------------------------------------------------------------
 
-/// Fits every frame of a job (paper §5, SPEC §3).
+/// Fits every frame of a job (paper §5, docs/method.md §8).
 /// @param puppet     a built puppet (read, not changed; SequenceResult::puppet is the completed copy)
 /// @param input      the frames, in the user's order, and optional starts and known fits
 /// @param options    validated first

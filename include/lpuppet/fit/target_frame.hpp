@@ -1,6 +1,6 @@
 #pragma once
 /// @file target_frame.hpp
-/// A target frame f_i (SPEC §2): RGB and the character mask. The mask comes
+/// A target frame f_i (docs/method.md §7): RGB and the character mask. The mask comes
 /// from the frame's alpha, from a known background colour (every pixel within
 /// 12/255 per channel of it that is connected to the image border is
 /// background, so that white eyes and buttons inside outlines stay character),
@@ -16,6 +16,10 @@
 
 namespace lpuppet {
 
+/// Frames smaller than this on a side are refused (check_target_frame): too
+/// few pixels to match and segment.
+constexpr int kMinFrameSide = 8;
+
 struct TargetFrame {
   ImageF rgb;  ///< W by H by 3, colours in [0, 1]
   Mask mask;   ///< W by H, the character where >= 128 (soft edges kept for the colour term)
@@ -30,7 +34,7 @@ inline long character_pixel_count(const Mask& mask) {
   return n;
 }
 
-/// The character mask of an RGB frame on a background colour (SPEC §2):
+/// The character mask of an RGB frame on a background colour (docs/method.md §7):
 /// background = the pixels within `tolerance` (per channel, colours in [0, 1])
 /// of `background` that are 4-connected to the image border; everything else
 /// is character (255).
@@ -73,6 +77,9 @@ inline Mask mask_from_background(const ImageF& rgb, const std::array<float, 3>& 
 /// @param file  named in the error
 inline void check_target_frame(const TargetFrame& f, const std::string& file) {
   if (f.rgb.empty() || f.rgb.channels != 3) throw Error(file, "the frame has no RGB pixels");
+  if (f.rgb.width < kMinFrameSide || f.rgb.height < kMinFrameSide)
+    throw Error(file, "the frame is " + std::to_string(f.rgb.width) + "x" + std::to_string(f.rgb.height) +
+                          " px, too small to fit: frames must be at least " + std::to_string(kMinFrameSide) + " px on a side");
   if (f.mask.width != f.rgb.width || f.mask.height != f.rgb.height || f.mask.channels != 1)
     throw Error(file, "the mask is " + std::to_string(f.mask.width) + "x" + std::to_string(f.mask.height) +
                           ", the frame " + std::to_string(f.rgb.width) + "x" + std::to_string(f.rgb.height));

@@ -1,9 +1,9 @@
 #pragma once
 /// @file texture_completion.hpp
-/// Texture completion (paper §4.4, SPEC §2.5): target pixels that the warped
+/// Texture completion (paper §4.4, docs/method.md §7.7): target pixels that the warped
 /// puppet does not cover, labelled l, whose reference point P⁻¹(Θ, p) on layer
 /// l has never been seen, give layer l their colour. P⁻¹ reaches them through
-/// the layer's transparent margin (SPEC §1). The puppet grows as frames are fitted.
+/// the layer's transparent margin (docs/method.md §2). The puppet grows as frames are fitted.
 #include <vector>
 
 #include "../model/lbs.hpp"
@@ -21,7 +21,7 @@ struct CompletedTexel {
   float rgb[3] = {0, 0, 0};
 };
 
-/// What texture completion (SPEC §2.5) takes from a fitted frame, without
+/// What texture completion (docs/method.md §7.7) takes from a fitted frame, without
 /// changing the puppet: target pixels that the warped puppet does not cover,
 /// labelled l, whose reference point on layer l has never been seen
 /// (Layer::textured is 0 there), each reference pixel once (the first target
@@ -74,7 +74,7 @@ inline std::vector<long> apply_texture_completion(Puppet& puppet, const std::vec
 }
 
 /// Copies the colours of a fitted frame into the never-seen texture of its
-/// labelled layers (SPEC §2.5) and marks them textured (Layer::textured):
+/// labelled layers (docs/method.md §7.7) and marks them textured (Layer::textured):
 /// texture_completion, then apply_texture_completion.
 /// Alpha is left as it is: the fit of later frames uses the drawn shape, and
 /// save_puppet writes the completed pixels opaque.

@@ -1,7 +1,7 @@
 #pragma once
 /// @file file_util.hpp
 /// Reading whole files with a size limit, and writing files so that nothing
-/// half-written is ever left as if it were complete (SPEC §7): the bytes go to
+/// half-written is ever left as if it were complete (docs/method.md §10): the bytes go to
 /// a temporary sibling which is then renamed into place. Every failure throws
 /// lpuppet::Error naming the file.
 #include <atomic>
@@ -80,7 +80,7 @@ inline void write_file_direct(const std::filesystem::path& target, const std::st
 }
 
 /// Writes bytes to `path` atomically: a temporary file in the same folder,
-/// then a rename over the target (SPEC §7: nothing half-written).
+/// then a rename over the target (docs/method.md §10: nothing half-written).
 inline void write_file_atomic(const std::string& path, const std::string& bytes) {
   namespace fs = std::filesystem;
   const fs::path target(path);

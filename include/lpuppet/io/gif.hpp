@@ -6,7 +6,7 @@
 /// Writing. The frames are composited over a background colour (white by
 /// default: antialiased outlines look right on a light page, where GIF's
 /// one-bit transparency would leave a jagged fringe); optionally the pixels
-/// with alpha < 128 stay transparent instead (SPEC §1's opaque test) and the
+/// with alpha < 128 stay transparent instead (docs/method.md §2's opaque test) and the
 /// rest are composited over the background. All frames share one palette of
 /// at most 256 colours, found by median cut over a 5-5-5-bit histogram of
 /// every frame (weighted means, ties broken by order: the same frames give
@@ -16,7 +16,7 @@
 /// each frame as the rectangle that changed. Delays are whole hundredths of a
 /// second (the rounding spread so that the total time stays right), at least
 /// 2 (browsers slow shorter ones down to 10). The file loops forever unless
-/// told otherwise and is written atomically (SPEC §7).
+/// told otherwise and is written atomically (docs/method.md §10).
 ///
 /// Reading (read_gif) gives every frame composited as a viewer shows it, for
 /// tests and tools. Every failure throws lpuppet::Error(path, problem).

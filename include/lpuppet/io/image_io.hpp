@@ -1,14 +1,15 @@
 #pragma once
 /// @file image_io.hpp
 /// Images to and from files: PNG (or anything OpenCV decodes) as RGB floats in
-/// [0, 1] plus 8-bit alpha (opaque where alpha >= 128, SPEC §1), 8-bit masks,
+/// [0, 1] plus 8-bit alpha (opaque where alpha >= 128, docs/method.md §2), 8-bit masks,
 /// and lossless float PFM. Writes are atomic (temporary sibling + rename,
-/// SPEC §7). Every failure throws lpuppet::Error(path, problem).
+/// docs/method.md §10). Every failure throws lpuppet::Error(path, problem).
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#include <fstream>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <string>
@@ -76,17 +77,22 @@ namespace io_detail {
 constexpr std::uintmax_t kMaxImageFileBytes = std::uintmax_t(1) << 30;  ///< 1 GiB
 constexpr std::uint64_t kMaxImagePixels = std::uint64_t(1) << 28;      ///< 16384 x 16384
 
-/// For a PNG, refuse absurd sizes from the header before decoding.
-inline void check_png_header(const std::string& bytes, const std::string& path) {
+/// The width and height a PNG's header gives (0, 0 when `bytes` does not start as a PNG).
+inline std::pair<std::uint64_t, std::uint64_t> png_header_size(const std::string& bytes) {
   static const unsigned char sig[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
-  if (bytes.size() < 24 || std::memcmp(bytes.data(), sig, 8) != 0) return;
+  if (bytes.size() < 24 || std::memcmp(bytes.data(), sig, 8) != 0) return {0, 0};
   auto be32 = [&](std::size_t at) {
     return (std::uint32_t(static_cast<unsigned char>(bytes[at])) << 24) |
            (std::uint32_t(static_cast<unsigned char>(bytes[at + 1])) << 16) |
            (std::uint32_t(static_cast<unsigned char>(bytes[at + 2])) << 8) |
            std::uint32_t(static_cast<unsigned char>(bytes[at + 3]));
   };
-  const std::uint64_t w = be32(16), h = be32(20);
+  return {be32(16), be32(20)};
+}
+
+/// For a PNG, refuse absurd sizes from the header before decoding.
+inline void check_png_header(const std::string& bytes, const std::string& path) {
+  const auto [w, h] = png_header_size(bytes);
   if (w * h > kMaxImagePixels)
     throw Error(path, "image too large (" + std::to_string(w) + "x" + std::to_string(h) + " pixels)");
 }
@@ -164,6 +170,17 @@ inline Mask alpha_to_mask(const ImageF& a) {
 
 }  // namespace io_detail
 
+/// The size a PNG file's header claims, read without decoding (0, 0 for a
+/// file that is not a PNG). Throws Error when the file cannot be read.
+inline std::pair<std::uint64_t, std::uint64_t> png_file_size(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return {0, 0};  // read_rgba names the problem
+  std::string head(24, '\0');
+  in.read(&head[0], 24);
+  head.resize(static_cast<std::size_t>(std::max<std::streamsize>(0, in.gcount())));
+  return io_detail::png_header_size(head);
+}
+
 /// Reads an image file as RGB in [0, 1] (3 channels) and 8-bit alpha.
 /// An image without alpha gets alpha 255; grey is expanded to RGB; 16-bit is scaled.
 inline void read_rgba(const std::string& path, ImageF& rgb, Mask& alpha) {
@@ -235,7 +252,7 @@ inline cv::Mat rgb_to_mat8(const ImageF& rgb, const Mask* alpha) {
   return m;
 }
 
-/// PNG bytes of RGB + alpha (the layer format of SPEC §6).
+/// PNG bytes of RGB + alpha (the layer format of docs/method.md §10).
 inline std::string encode_rgba_png(const std::string& path, const ImageF& rgb, const Mask& alpha) {
   check_writable_image(path, rgb.width, rgb.height, rgb.channels, {1, 3});
   if (alpha.width != rgb.width || alpha.height != rgb.height || alpha.channels != 1)
@@ -264,7 +281,7 @@ inline void write_mask_png(const std::string& path, const Mask& mask) {
   io_detail::write_file_atomic(path, io_detail::encode_png(to_cv(mask), path));
 }
 
-/// A label image as SPEC §7's STEM.labels.png: 8-bit, 0 background, k = 1 + the layer's index.
+/// A label image as docs/method.md §10's STEM.labels.png: 8-bit, 0 background, k = 1 + the layer's index.
 inline void write_labels_png(const std::string& path, const LabelImage& labels) {
   Mask m(labels.width, labels.height, 1, 0);
   for (std::size_t i = 0; i < labels.data.size(); ++i) {
@@ -275,7 +292,7 @@ inline void write_labels_png(const std::string& path, const LabelImage& labels) 
   write_mask_png(path, m);
 }
 
-/// Reads a label image of SPEC §7 back: −1 background, else the layer index.
+/// Reads a label image of docs/method.md §10 back: −1 background, else the layer index.
 inline LabelImage read_labels_png(const std::string& path) {
   const cv::Mat raw = io_detail::decode_image(path);
   if (raw.channels() != 1 || raw.depth() != CV_8U) throw Error(path, "not an 8-bit single-channel label image");

@@ -1,7 +1,7 @@
 #pragma once
 /// @file json_util.hpp
-/// JSON reading and writing for the file formats of SPEC §6 and §7, with
-/// nlohmann/json (SPEC §6: OpenCV's FileStorage rejects null and \u escapes and
+/// JSON reading and writing for the file formats of docs/method.md §10, with
+/// nlohmann/json (docs/method.md §10: OpenCV's FileStorage rejects null and \u escapes and
 /// cannot write keys such as "arm.L"). Parsing refuses duplicate keys and
 /// nesting deeper than 64 levels; checks give one-line messages that name the
 /// file, the place (e.g. `layer 'head'`) and the field.

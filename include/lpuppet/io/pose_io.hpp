@@ -1,6 +1,6 @@
 #pragma once
 /// @file pose_io.hpp
-/// Poses as JSON (SPEC §7): one pose is {"scale": s, "layers": {"torso":
+/// Poses as JSON (docs/method.md §10): one pose is {"scale": s, "layers": {"torso":
 /// [[θ, tx, ty], ...], ...}}; poses.json is {"frames": [{"image", "parent",
 /// "scale", "layers", "energy", "confidence", "seconds"}, ...]}. Also the
 /// points of `--track` (POINTS.json, {"points": [{"layer": "head", "at": [x, y]}]})
@@ -22,7 +22,7 @@
 
 namespace lpuppet {
 
-/// One fitted frame of poses.json (SPEC §7).
+/// One fitted frame of poses.json (docs/method.md §10).
 struct PoseFrame {
   std::string image;     ///< the frame's file name
   std::string parent;    ///< the frame it started from; "" for the reference pose
@@ -32,7 +32,7 @@ struct PoseFrame {
   double seconds = 0;
 };
 
-/// A point to track (SPEC §7 POINTS.json): a layer and a reference point on it.
+/// A point to track (docs/method.md §10 POINTS.json): a layer and a reference point on it.
 struct TrackPoint {
   int layer = -1;
   Vec2d at = Vec2d::Zero();
@@ -62,7 +62,8 @@ J pose_json(const Puppet& puppet, const Pose& pose, const Where& w) {
     J handles = J::array();
     const Eigen::VectorXd& p = pose.layers[static_cast<std::size_t>(l)];
     for (Eigen::Index h = 0; 3 * h + 2 < p.size(); ++h)
-      handles.push_back({finite_for_writing(p[3 * h], wl, "θ"), finite_for_writing(p[3 * h + 1], wl, "tx"),
+      handles.push_back({finite_for_writing(wrap_angle(p[3 * h]), wl, "θ"),  // written in (−π, π]
+                         finite_for_writing(p[3 * h + 1], wl, "tx"),
                          finite_for_writing(p[3 * h + 2], wl, "ty")});
     layers[puppet.layers[l].name] = handles;
   }
@@ -70,10 +71,11 @@ J pose_json(const Puppet& puppet, const Pose& pose, const Where& w) {
   return j;
 }
 
-/// The pose in a JSON object with "scale" and "layers" (other keys are the caller's).
+/// The pose in a JSON object with "layers" and optionally "scale" (default 1; other keys are the caller's).
 inline Pose parse_pose(const Puppet& puppet, const json& j, const Where& w) {
   Pose pose;
-  pose.scale = get_number(required(j, "scale", w), "field \"scale\"", w, kMaxScale);
+  const json* scale = optional(j, "scale");
+  pose.scale = scale ? get_number(*scale, "field \"scale\"", w, kMaxScale) : 1.0;  // default: the reference scale
   if (pose.scale < kMinScale) throw w.fail("field \"scale\" is " + num(pose.scale) + "; it must be at least " + num(kMinScale));
   const json& layers = required(j, "layers", w);
   if (!layers.is_object())
@@ -115,7 +117,7 @@ auto with_json_errors(const std::string& file, F&& f) -> decltype(f()) {
 
 }  // namespace io_detail
 
-/// {"scale": s, "layers": {"torso": [[θ, tx, ty], ...], ...}} (SPEC §7).
+/// {"scale": s, "layers": {"torso": [[θ, tx, ty], ...], ...}} (docs/method.md §10).
 /// Throws lpuppet::Error if the pose does not fit the puppet or is not finite.
 inline nlohmann::json pose_to_json(const Puppet& puppet, const Pose& pose) {
   return io_detail::pose_json<nlohmann::json>(puppet, pose, io_detail::Where{"", "pose"});
@@ -130,8 +132,9 @@ inline Pose pose_from_json(const Puppet& puppet, const nlohmann::json& j, const 
   return io_detail::with_json_errors(file, [&] { return io_detail::parse_pose(puppet, j, w); });
 }
 
-/// Reads poses.json (SPEC §7). "image", "scale" and "layers" are required;
-/// "parent" (default ""), "energy", "confidence" (in [0, 1]) and "seconds" are optional.
+/// Reads poses.json (docs/method.md §10). "image" and "layers" are required; "scale"
+/// (default 1), "parent" (default ""), "energy", "confidence" (in [0, 1]) and
+/// "seconds" are optional, so that a pose can be written by hand.
 inline std::vector<PoseFrame> read_poses(const std::string& path, const Puppet& puppet) {
   using namespace io_detail;
   const json doc = parse_json_file(path, kMaxPosesBytes);
@@ -167,7 +170,7 @@ inline std::vector<PoseFrame> read_poses(const std::string& path, const Puppet& 
   });
 }
 
-/// Writes poses.json exactly as SPEC §7 (keys in its order), atomically.
+/// Writes poses.json exactly as docs/method.md §10 (keys in its order), atomically.
 inline void write_poses(const std::string& path, const Puppet& puppet, const std::vector<PoseFrame>& frames) {
   using namespace io_detail;
   const Where where{path, ""};
@@ -190,7 +193,7 @@ inline void write_poses(const std::string& path, const Puppet& puppet, const std
   write_file_atomic(path, json_text(doc, path));
 }
 
-/// Reads POINTS.json for `--track` (SPEC §7): {"points": [{"layer": "head", "at": [x, y]}, ...]},
+/// Reads POINTS.json for `--track` (docs/method.md §10): {"points": [{"layer": "head", "at": [x, y]}, ...]},
 /// reference pixels inside the frame; at least one point.
 inline std::vector<TrackPoint> read_track_points(const std::string& path, const Puppet& puppet) {
   using namespace io_detail;
@@ -219,7 +222,7 @@ inline std::vector<TrackPoint> read_track_points(const std::string& path, const 
   });
 }
 
-/// Writes tracks.json (SPEC §7): {"frames": [{"image": ..., "points": [[x, y], ...]}]}, atomically.
+/// Writes tracks.json (docs/method.md §10): {"frames": [{"image": ..., "points": [[x, y], ...]}]}, atomically.
 inline void write_tracks(const std::string& path, const std::vector<TrackFrame>& frames) {
   using namespace io_detail;
   const Where where{path, ""};

@@ -1,6 +1,6 @@
 #pragma once
 /// @file puppet_io.hpp
-/// The puppet folder of SPEC §6: `puppet.json` plus one RGBA PNG per layer,
+/// The puppet folder of docs/method.md §10: `puppet.json` plus one RGBA PNG per layer,
 /// all the size of the reference frame.
 ///
 ///   {"layers": [{"name": "torso", "image": "torso.png", "depth": 3, "parent": "",
@@ -36,8 +36,9 @@ namespace io_detail {
 
 constexpr std::uintmax_t kMaxPuppetJsonBytes = std::uintmax_t(16) << 20;  ///< puppet.json larger than 16 MiB is refused
 constexpr double kMaxDepth = 1e6;                                          ///< |depth| bound
-constexpr double kJointReach = 3.0;   ///< SPEC §1/§6: a joint lies within 3 px of opaque pixels of both layers
-constexpr int kMaxLayers = 255;       ///< SPEC §7: labels are 8-bit, k = 1 + layer index
+constexpr double kJointReach = 3.0;   ///< docs/method.md §2/§6: a joint lies within 3 px of opaque pixels of both layers
+constexpr int kMaxLayers = 255;       ///< docs/method.md §10: labels are 8-bit, k = 1 + layer index
+constexpr int kMinCanvasSide = 8;     ///< layer images smaller than this on a side are refused (too small to mesh and fit)
 constexpr double kMinHandleGap = 1.0; ///< handles of one layer closer than this coincide
 
 /// A relative plain file name inside the puppet folder: no folder part, not
@@ -120,7 +121,7 @@ inline LayerSpec parse_layer(const json& j, std::size_t index, const Where& file
   return s;
 }
 
-/// Parent indices from parent names; checks the layers form one tree (SPEC §1).
+/// Parent indices from parent names; checks the layers form one tree (docs/method.md §2).
 inline std::vector<int> resolve_tree(const std::vector<LayerSpec>& specs, const Where& file) {
   const int n = static_cast<int>(specs.size());
   std::map<std::string, int> index;
@@ -219,6 +220,10 @@ inline Puppet read_puppet_checked(const std::string& dir, const std::string& fil
       throw Error(e.file(), who + ": " + e.problem());
     }
     if (i == 0) {
+      if (l.alpha.width < kMinCanvasSide || l.alpha.height < kMinCanvasSide)
+        throw Error(png, who + ": image is " + std::to_string(l.alpha.width) + "x" + std::to_string(l.alpha.height) +
+                             " px, too small for a puppet: layer images must be at least " +
+                             std::to_string(kMinCanvasSide) + " px on a side");
       puppet.width = l.alpha.width;
       puppet.height = l.alpha.height;
       first_png = s.image;
@@ -261,7 +266,7 @@ inline Puppet read_puppet_checked(const std::string& dir, const std::string& fil
                        num(kMinHandleGap) + " px apart)");
     }
   }
-  // Joints: within 3 px of opaque pixels of both the layer and its parent (SPEC §6).
+  // Joints: within 3 px of opaque pixels of both the layer and its parent (docs/method.md §10).
   for (const Layer& l : puppet.layers) {
     const Where w = where.at("layer " + sq(l.name));
     for (std::size_t k = 0; k < l.joints.size(); ++k) {
@@ -281,7 +286,7 @@ inline Puppet read_puppet_checked(const std::string& dir, const std::string& fil
 
 }  // namespace io_detail
 
-/// Reads and validates DIR/puppet.json and its layer PNGs (SPEC §6). Sets
+/// Reads and validates DIR/puppet.json and its layer PNGs (docs/method.md §10). Sets
 /// texture, alpha, textured (= opaque pixels), width/height, parent indices
 /// and the centroid; does not mesh (see load_puppet / build_puppet).
 /// Throws lpuppet::Error naming puppet.json or the PNG and the problem.
@@ -303,7 +308,7 @@ inline Puppet read_puppet(const std::string& dir) {
 
 /// Writes a puppet folder that read_puppet() reads back with the same names,
 /// depths, parents, handles, joints and pixels. Where texture completion
-/// (SPEC §2.5) marked pixels textured that are not opaque, they are written
+/// (docs/method.md §7.7) marked pixels textured that are not opaque, they are written
 /// opaque, so the grown puppet is what is saved. The folder is written as a
 /// temporary sibling and renamed into place; an existing DIR is replaced only
 /// if it is empty or holds a puppet.json.
@@ -431,7 +436,7 @@ inline void save_puppet(const Puppet& puppet, const std::string& dir) {
 
 namespace lpuppet {
 
-/// read_puppet() followed by build_puppet(): meshes and skinning weights (SPEC §1).
+/// read_puppet() followed by build_puppet(): meshes and skinning weights (docs/method.md §2).
 inline Puppet load_puppet(const std::string& dir, const BuildOptions& options = {}) {
   Puppet puppet = read_puppet(dir);
   build_puppet(puppet, options);

@@ -1,6 +1,6 @@
 #pragma once
 /// @file video_frames.hpp
-/// A video file as a source of target frames (SPEC §6): the video is decoded
+/// A video file as a source of target frames (docs/method.md §10): the video is decoded
 /// once, front to back (no seeking, which is unreliable across codecs), and
 /// every kept frame is held as lossless PNG bytes; load() decodes one frame
 /// with its character mask. A video has no alpha, so the mask comes from a
@@ -99,10 +99,13 @@ class VideoFrames {
                                    std::to_string(f.mask.height) + ", its frame " + shown + " is " +
                                    std::to_string(f.rgb.width) + "x" + std::to_string(f.rgb.height));
       if (character_pixel_count(f.mask) == 0) throw Error(mask_path, "empty mask: no character pixels");
+      check_target_frame(f, shown);
+      check_character_extent(f, mask_path, MaskOrigin::mask_file);
     } else {
       f.mask = mask_from_background(f.rgb, *source_.background, source_.background_tolerance);
+      check_target_frame(f, shown);
+      check_character_extent(f, shown, MaskOrigin::background, source_.background);
     }
-    check_target_frame(f, shown);
     return f;
   }
 
@@ -205,8 +208,8 @@ inline VideoFrames read_video_frames(const std::string& path, const VideoFrameOp
     const std::string shown = path + " frame " + std::to_string(index);
     const cv::Mat bgr = io_detail::video_frame_bgr8(raw);
     if (bgr.empty()) throw Error(shown, "unsupported pixel format");
-    if (static_cast<std::uint64_t>(bgr.cols) * static_cast<std::uint64_t>(bgr.rows) > io_detail::kMaxImagePixels)
-      throw Error(shown, "frame too large (" + std::to_string(bgr.cols) + "x" + std::to_string(bgr.rows) + " pixels)");
+    if (static_cast<std::uint64_t>(bgr.cols) * static_cast<std::uint64_t>(bgr.rows) > kMaxFramePixels)
+      throw Error(shown, "the frame is " + std::to_string(bgr.cols) + "x" + std::to_string(bgr.rows) + " px; lpuppet fits frames of at most 4.2 million pixels (2048x2048): scale the video down");
     VideoFrames::Kept kept;
     char digits[16];
     std::snprintf(digits, sizeof digits, "%06d", index);

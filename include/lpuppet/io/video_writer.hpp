@@ -6,7 +6,7 @@
 /// alpha, so frames are composited over a background colour (white by
 /// default); an odd width or height is padded by one pixel of background
 /// (H.264 wants even sizes). The file is written to a temporary sibling and
-/// renamed into place by close() (SPEC §7: nothing half-written). With
+/// renamed into place by close() (docs/method.md §10: nothing half-written). With
 /// video_frames.hpp, the only lpuppet headers that include <opencv2/videoio.hpp>.
 /// Every failure throws lpuppet::Error(path, problem).
 #include <array>

@@ -1,6 +1,6 @@
 #pragma once
 /// @file cycle_consistency.hpp
-/// Cycle consistency over many frames (SPEC §3, paper §5 "Synchronization for
+/// Cycle consistency over many frames (docs/method.md §8, paper §5 "Synchronization for
 /// cycle-consistency"): the pairwise ω of many frame pairs, stacked into one
 /// symmetric Ω ∈ R^{|Q|×|Q|} (Q = the keypoints of all images), are projected
 /// onto a non-negative low-rank A Aᵀ ≈ Ω (symmetric NMF); the improved ω of a
@@ -581,7 +581,7 @@ inline Rows factorize(const Eigen::SparseMatrix<double>& Omega_in, const Symmetr
 }  // namespace cycle
 }  // namespace detail
 
-/// Symmetric non-negative matrix factorisation (SPEC §3): A ≥ 0 minimising
+/// Symmetric non-negative matrix factorisation (docs/method.md §8): A ≥ 0 minimising
 /// ‖Ω − A Aᵀ‖_F² for a symmetric non-negative Ω.
 /// @param Omega    n by n, symmetric (checked), non-negative, sparse
 /// @param options  rank r, method, iterations, tolerance, seed, threads (validated)
@@ -600,7 +600,7 @@ inline Eigen::MatrixXd symmetric_nmf(const Eigen::SparseMatrix<double>& Omega, c
 struct PairMatch {
   int ref_image = 0;  ///< image of the reference keypoints (rows of match)
   int tgt_image = 0;  ///< image of the target keypoints (entries of match.compatible)
-  MatchResult match;  ///< voting's result (SPEC §2.1); compatible and omega are read
+  MatchResult match;  ///< voting's result (docs/method.md §5); compatible and omega are read
 };
 
 /// How cycle_consistent_matches chooses the rank of A.
@@ -669,7 +669,7 @@ struct CycleConsistencySummary {
   double seconds = 0;           ///< wall time, all of it
 };
 
-/// Cycle-consistent pairwise matches (SPEC §3, paper §5).
+/// Cycle-consistent pairwise matches (docs/method.md §8, paper §5).
 ///
 /// Ω, |Q| by |Q| with Q the keypoints of all images in order (image i's
 /// keypoints at offset_i = Σ_{j<i} #Q_j): each pair's ω(q, p) is divided by

@@ -1,6 +1,6 @@
 #pragma once
 /// @file descriptors.hpp
-/// Keypoint descriptors of the sparse correspondence stage (SPEC §2.1, paper
+/// Keypoint descriptors of the sparse correspondence stage (docs/method.md §5, paper
 /// §4.1), one row per keypoint, concatenated in this order:
 ///
 /// | columns   | part | size |
@@ -27,12 +27,12 @@
 namespace lpuppet {
 
 struct DescriptorOptions {
-  // --- colour histogram (SPEC §2.1: 32 bins × 3 channels in a disc of 0.04 D)
+  // --- colour histogram (docs/method.md §5: 32 bins × 3 channels in a disc of 0.04 D)
   double color_radius = 0.04;   ///< disc radius, fraction of D
   int color_bins = 32;          ///< bins per channel
-  // --- SIFT (SPEC §2.1: "SIFT window about the same" as the colour disc)
+  // --- SIFT (docs/method.md §5: "SIFT window about the same" as the colour disc)
   double sift_radius = 0.04;    ///< radius of SIFT's sampling window, fraction of D
-  // --- shape context (SPEC §2.1: 6 radius × 12 angle bins, 0.01 D to 0.12 D, log-spaced)
+  // --- shape context (docs/method.md §5: 6 radius × 12 angle bins, 0.01 D to 0.12 D, log-spaced)
   double shape_inner = 0.01;    ///< inner radius, fraction of D
   double shape_outer = 0.12;    ///< outer radius, fraction of D
   int shape_rings = 6;
@@ -135,12 +135,17 @@ inline Eigen::MatrixXf sift_descriptors(const CharacterImage& img, const std::ve
   // [choice] At least 1.5: cv::SIFT (OpenCV 4.6) corrupts the heap on windows
   // of about a pixel (measured: size 0.85, a puppet fitted far off shrunk to
   // 87×103 px); at most the crop's size.
-  const double largest = std::max(1, std::max(img.gray8.cols, img.gray8.rows));
+  // It also corrupts the heap on images of a few pixels (3x3): a crop smaller
+  // than 32 px on a side is padded (edge pixels repeated) before it is given.
+  const int pad = std::min(img.gray8.cols, img.gray8.rows) < 32 ? 16 : 0;
+  cv::Mat gray = img.gray8;
+  if (pad > 0) cv::copyMakeBorder(img.gray8, gray, pad, pad, pad, pad, cv::BORDER_REPLICATE);
+  const double largest = std::max(1.5, double(std::max(img.gray8.cols, img.gray8.rows)));
   const float size = static_cast<float>(std::clamp(o.sift_radius * img.diagonal / 5.3033, 1.5, largest));
   std::vector<cv::KeyPoint> kp;
   kp.reserve(keypoints.size());
   for (const Keypoint& k : keypoints) {
-    const Vec2d q = img.to_crop(k.pos);
+    const Vec2d q = img.to_crop(k.pos) + Vec2d(pad, pad);
     double deg = k.angle * rad_to_deg;
     deg = std::fmod(deg, 360.0);
     if (deg < 0) deg += 360.0;
@@ -149,7 +154,7 @@ inline Eigen::MatrixXf sift_descriptors(const CharacterImage& img, const std::ve
   }
   cv::Mat desc;
   cv::Ptr<cv::SIFT> sift = cv::SIFT::create(0, 1);  // one layer per octave: octave 0 only is built
-  sift->compute(img.gray8, kp, desc);
+  sift->compute(gray, kp, desc);
   if (desc.rows != K || desc.cols != sift_size || desc.type() != CV_32F)
     throw Error("", "descriptors: cv::SIFT returned an unexpected descriptor matrix");
   for (int k = 0; k < K; ++k) {
@@ -339,7 +344,7 @@ inline DescriptorNormalization descriptor_statistics(const std::vector<const Eig
 }
 
 /// Normalises every column to zero mean and unit variance over all the sets
-/// jointly (SPEC §2.1: "over all images in the analysis"), in place.
+/// jointly (docs/method.md §5: "over all images in the analysis"), in place.
 /// @param sets  #K_i by #columns descriptor matrices
 /// @return the statistics used (to normalise further sets the same way)
 inline DescriptorNormalization normalize_jointly(const std::vector<Eigen::MatrixXf*>& sets) {

@@ -1,12 +1,12 @@
 #pragma once
 /// @file keypoints.hpp
-/// Keypoints of the sparse correspondence stage (SPEC §2.1, paper §4.1):
+/// Keypoints of the sparse correspondence stage (docs/method.md §5, paper §4.1):
 /// Harris corners, DoG blobs and uniform samples along Canny edges, on the
 /// character only, at most about 500 per image spread evenly, each with an
 /// orientation from the dominant gradient direction around it (as SIFT does).
 ///
 /// Every length is a fraction of the character's size `D`, the diagonal of
-/// the bounding box of its opaque pixels [choice, SPEC §2.1], so that the
+/// the bounding box of its opaque pixels [choice, docs/method.md §5], so that the
 /// detector behaves the same on a character drawn at any size.
 ///
 /// Images are composited over a background grey level (white by default, as
@@ -53,7 +53,7 @@ struct KeypointOptions {
   /// cropped for speed, fraction of D (at least 8 px).
   double crop_margin = 0.05;
 
-  // --- selection (SPEC §2.1: "at most about 500 per image spread evenly")
+  // --- selection (docs/method.md §5: "at most about 500 per image spread evenly")
   int max_keypoints = 500;             ///< at most this many keypoints
   double min_spacing = 0.012;          ///< smallest distance between two keypoints, fraction of D
   bool corners = true;                 ///< detect Harris corners
@@ -94,7 +94,7 @@ struct CharacterImage {
   cv::Mat rgb;                         ///< h by w CV_32FC3, straight RGB in [0, 1]
   cv::Mat gray;                        ///< h by w CV_32F, luminance composited over the background
   cv::Mat gray8;                       ///< the same in CV_8U
-  cv::Mat opaque;                      ///< h by w CV_8U, 255 where alpha >= 128 (SPEC §1)
+  cv::Mat opaque;                      ///< h by w CV_8U, 255 where alpha >= 128 (docs/method.md §2)
   cv::Mat edges;                       ///< h by w CV_8U, 255 on Canny edges and the alpha outline
   std::vector<cv::Point> edge_points;  ///< the edge pixels (crop coordinates), in raster order
   double diagonal = 0;                 ///< D in pixels

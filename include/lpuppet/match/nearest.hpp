@@ -1,6 +1,6 @@
 #pragma once
 /// @file nearest.hpp
-/// Nearest neighbours in descriptor space (SPEC §2.1): the K nearest target
+/// Nearest neighbours in descriptor space (docs/method.md §5): the K nearest target
 /// keypoints N(q) of every reference keypoint and the mutual nearest
 /// neighbours, with nanoflann KD-trees.
 ///
@@ -445,7 +445,7 @@ inline Neighbors knn_brute_force(const Eigen::MatrixXf& data, const Eigen::Matri
   return out;
 }
 
-/// What the voting needs from descriptor space (SPEC §2.1).
+/// What the voting needs from descriptor space (docs/method.md §5).
 struct NearestSets {
   Neighbors forward;                       ///< #ref by K: N(q), the K nearest targets of each reference keypoint
   std::vector<std::pair<int, int>> mutual; ///< (reference, target) mutual nearest neighbours, by reference index

@@ -1,6 +1,6 @@
 #pragma once
 /// @file voting.hpp
-/// Correspondence voting (SPEC §2.1, paper §4.1 and Algorithm 1, after
+/// Correspondence voting (docs/method.md §5, paper §4.1 and Algorithm 1, after
 /// Lipman & Funkhouser 2009): similarity transforms proposed by random pairs
 /// of mutual nearest neighbours vote for every compatible pair they align.
 ///
@@ -49,7 +49,7 @@ namespace lpuppet {
 
 /// The score w_T of a round (MatchOptions::score).
 enum class VoteScore {
-  /// SPEC §2.1 / paper eq. 4 literally: w_T = exp(−D_I²/σ_I²) · exp(−D_F²/σ_F²).
+  /// docs/method.md §5 / paper eq. 4 literally: w_T = exp(−D_I²/σ_I²) · exp(−D_F²/σ_F²).
   /// As D_I averages over every pair within δu, a transform that aligns
   /// nothing but its own quadruplet (D_I = 0) outscores one that aligns a
   /// whole body part (D_I ≈ 3–4 σ_I with dense keypoints) by orders of
@@ -64,7 +64,7 @@ enum class VoteScore {
 
 /// What a round adds to ω(q,p) (MatchOptions::kernel), times w_T.
 enum class VoteKernel {
-  /// SPEC §2.1 step 5 literally: w_I(q,p), flat (= 1) up to δl = 2 % D.
+  /// docs/method.md §5 step 5 literally: w_I(q,p), flat (= 1) up to δl = 2 % D.
   paper,
   /// [choice] w_I(q,p) · exp(−‖Tq − p‖²/σ_I²): among compatible targets within
   /// δl of Tq the nearest gets the vote, so that corr(q) is precise to about
@@ -73,14 +73,14 @@ enum class VoteKernel {
 };
 
 struct MatchOptions {
-  int K = 5;                      ///< |N(q)|, compatible targets per reference keypoint (SPEC §2.1 [choice])
-  int rounds = 8000;              ///< votes cast (SPEC §2.1, paper §4.1)
+  int K = 5;                      ///< |N(q)|, compatible targets per reference keypoint (docs/method.md §5 [choice])
+  int rounds = 8000;              ///< votes cast (docs/method.md §5, paper §4.1)
   double delta_lower = 0.02;      ///< δl, fraction of D
   double delta_upper = 0.10;      ///< δu, fraction of D
   double sigma_I = 0.01;          ///< σ_I, fraction of D
   double sigma_F2_per_dim = 0.1;  ///< σ_F² = sigma_F2_per_dim · dim F (29.8 for 298 dimensions)
-  VoteScore score = VoteScore::aligned_fraction;  ///< w_T [choice; VoteScore::paper is SPEC's eq. 4]
-  VoteKernel kernel = VoteKernel::sharpened;      ///< per-pair vote [choice; VoteKernel::paper is SPEC's]
+  VoteScore score = VoteScore::aligned_fraction;  ///< w_T [choice; VoteScore::paper is the paper's Eq. 4]
+  VoteKernel kernel = VoteKernel::sharpened;      ///< per-pair vote [choice; VoteKernel::paper is the paper's]
   std::uint64_t seed = 0;         ///< seed of the random draws
   int blocks = 16;                ///< fixed blocks of rounds, each with its own generator
   int threads = 1;                ///< threads the blocks run on (does not change the result)
@@ -90,7 +90,7 @@ struct MatchOptions {
   bool vote_per_layer = true;
   NearestOptions nearest;         ///< descriptor-space search
 
-  /// SPEC §2.1 word for word (eq. 4 and step 5 as written).
+  /// docs/method.md §5 word for word (eq. 4 and step 5 as written).
   static MatchOptions paper() {
     MatchOptions o;
     o.score = VoteScore::paper;
@@ -99,7 +99,7 @@ struct MatchOptions {
   }
 };
 
-/// Restriction of matching to layers (SPEC §2.1, from the second iteration
+/// Restriction of matching to layers (docs/method.md §5, from the second iteration
 /// on): reference keypoints of layer l are matched only to target keypoints
 /// inside the soft mask of layer l.
 struct LayerRestriction {
@@ -339,7 +339,7 @@ inline void finish_result(MatchResult& m) {
 }  // namespace match
 }  // namespace detail
 
-/// Sparse correspondence between two keypoint sets (SPEC §2.1): compatible
+/// Sparse correspondence between two keypoint sets (docs/method.md §5): compatible
 /// sets N(q) and mutual nearest neighbours in descriptor space (nearest.hpp),
 /// then voting.
 /// @param ref       #R reference keypoints

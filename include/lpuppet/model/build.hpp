@@ -3,7 +3,7 @@
 /// Builds what a puppet derives from its layers: per layer a mesh over the
 /// opaque pixels plus margin (handles as vertices), skinning weights (one
 /// handle: rigid; several: bounded biharmonic weights), and the centroid of
-/// the global scale (SPEC §1).
+/// the global scale (docs/method.md §2).
 #include "../core/error.hpp"
 #include "puppet.hpp"
 #include "triangulate.hpp"

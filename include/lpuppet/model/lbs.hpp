@@ -1,6 +1,6 @@
 #pragma once
 /// @file lbs.hpp
-/// Linear blend skinning P(Θ, x) (SPEC §1), templated on the scalar so that
+/// Linear blend skinning P(Θ, x) (docs/method.md §2), templated on the scalar so that
 /// dual numbers flow through it:
 ///   T_i(x) = R(θ_i)(x − h_i) + h_i + t_i,   x' = Σ_i w_i(x) T_i(x),
 /// then the global scale x'' = c + s (x' − c).

@@ -48,11 +48,11 @@ inline double distance2_to_triangle(const Vec2d& p, const Vec2d& a, const Vec2d&
 struct MeshPoint {
   int face = -1;
   Eigen::Vector3d bary = Eigen::Vector3d::Zero();
-  bool inside = false;  ///< false: the affine extension of the nearest face (SPEC §1)
+  bool inside = false;  ///< false: the affine extension of the nearest face (docs/method.md §2)
 };
 
 /// Point location by a uniform grid over face bounding boxes. For a point off
-/// the mesh, the nearest face (SPEC §1: its affine extension).
+/// the mesh, the nearest face (docs/method.md §2: its affine extension).
 class MeshLocator {
  public:
   MeshLocator() = default;

@@ -1,6 +1,6 @@
 #pragma once
 /// @file pose.hpp
-/// Θ: per layer, [θ, tx, ty] for each handle (SPEC §1), and the global scale s.
+/// Θ: per layer, [θ, tx, ty] for each handle (docs/method.md §2), and the global scale s.
 #include <Eigen/Core>
 #include <vector>
 

@@ -1,6 +1,6 @@
 #pragma once
 /// @file puppet.hpp
-/// The puppet (SPEC §1): a tree of layers, each with texture and alpha in
+/// The puppet (docs/method.md §2): a tree of layers, each with texture and alpha in
 /// reference-frame pixels, a depth (smaller is nearer), handles, joints to its
 /// parent, a mesh and skinning weights.
 #include <Eigen/Core>
@@ -36,7 +36,7 @@ struct Layer {
 
   Mesh mesh;                      ///< covers the opaque pixels plus a transparent margin
   std::vector<int> handle_vertex; ///< mesh vertex of each handle
-  Eigen::MatrixXd weights;        ///< #V by #handles, rows sum to one (BBW, SPEC §1)
+  Eigen::MatrixXd weights;        ///< #V by #handles, rows sum to one (BBW, docs/method.md §2)
 
   int handle_count() const { return static_cast<int>(handles.size()); }
   int parameter_count() const { return 3 * handle_count(); }
@@ -46,7 +46,7 @@ struct Puppet {
   int width = 0;                  ///< reference frame size
   int height = 0;
   std::vector<Layer> layers;
-  Vec2d centroid = Vec2d::Zero(); ///< centre of the global scale (SPEC §1)
+  Vec2d centroid = Vec2d::Zero(); ///< centre of the global scale (docs/method.md §2)
 
   int layer_count() const { return static_cast<int>(layers.size()); }
   int find_layer(const std::string& name) const {

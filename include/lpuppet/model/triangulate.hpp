@@ -1,6 +1,6 @@
 #pragma once
 /// @file triangulate.hpp
-/// Self-written layer mesher (SPEC §1 "Meshing"): the opaque pixels dilated by
+/// Self-written layer mesher (docs/method.md §2 "Meshing"): the opaque pixels dilated by
 /// a margin, the region's boundary traced (marching squares) and simplified
 /// (Douglas–Peucker), then Ruppert's Delaunay refinement of that PSLG:
 /// Bowyer–Watson insertion, encroached subsegments split (concentric shells
@@ -27,7 +27,7 @@ namespace lpuppet {
 
 struct TriangulateOptions {
   /// transparent margin around the opaque pixels: fraction of the layer's
-  /// opaque bounding-box diagonal (SPEC §1); at least 3 px
+  /// opaque bounding-box diagonal (docs/method.md §2); at least 3 px
   double margin = 0.10;
   double max_edge = 0;    ///< longest edge, pixels; 0 = automatic: diagonal / 25 clamped to [4, 30]
   /// degrees; Ruppert's guarantee is about 20.7°, in practice up to about 33°
@@ -72,7 +72,7 @@ inline MeshQuality mesh_quality(const Mesh& mesh) {
 /// The region a layer's mesh covers: opaque pixels dilated by `radius`
 /// (Euclidean distance between pixel centres), then closed by a disc of
 /// radius `closing` (fills gaps and holes narrower than about 2·closing),
-/// clipped to the image (SPEC §1: the margin is where the texture can grow).
+/// clipped to the image (docs/method.md §2: the margin is where the texture can grow).
 /// @param alpha    W by H, channel 0; opaque where >= 128
 /// @param radius   dilation radius, pixels
 /// @param closing  closing radius, pixels (0: none)
@@ -1066,7 +1066,7 @@ inline RefineReport refine_delaunay(const Eigen::MatrixX2d& V, const Eigen::Matr
   return report;
 }
 
-/// Meshes a layer (SPEC §1): the region is its opaque pixels dilated by the
+/// Meshes a layer (docs/method.md §2): the region is its opaque pixels dilated by the
 /// margin (at least 3 px, so every opaque pixel square is covered), closed by
 /// a 2-px disc and clipped to the image; its boundary loops are simplified to
 /// 0.6 px and refined to the minimum angle and edge length. Holes and several

@@ -1,6 +1,6 @@
 #pragma once
 /// @file weights.hpp
-/// Skinning weights of a layer (SPEC §1): bounded biharmonic weights
+/// Skinning weights of a layer (docs/method.md §2): bounded biharmonic weights
 /// (Jacobson, Baran, Popović, Sorkine: "Bounded Biharmonic Weights for
 /// Real-Time Deformation", SIGGRAPH 2011) on a 2-D triangle mesh, with the
 /// cotangent Laplacian and lumped mass they are built from. libigl layout:
@@ -215,7 +215,7 @@ inline bool bounded_qp(const Eigen::SparseMatrix<double>& K, const Eigen::Vector
 
 }  // namespace bbw_detail
 
-/// Bounded biharmonic weights (Jacobson et al. 2011; SPEC §1): for each handle i,
+/// Bounded biharmonic weights (Jacobson et al. 2011; docs/method.md §2): for each handle i,
 /// w_i minimises ½ wᵀ L M⁻¹ L w (L: cotangent_laplacian, M: lumped_mass) subject
 /// to w_i(h_j) = δ_ij and 0 ≤ w_i ≤ 1, by an active-set QP warm-started from the
 /// unconstrained biharmonic solution; then every row is normalised to sum to one.
@@ -358,7 +358,7 @@ bool bounded_biharmonic_weights(const Eigen::MatrixBase<DV>& V, const Eigen::Mat
     for (int k = 0; k < nf; ++k) W(free_vertex[k], i) = x(k);
   }
 
-  // Partition of unity (SPEC §1: normalised after the QP). A row clamped to all
+  // Partition of unity (docs/method.md §2: normalised after the QP). A row clamped to all
   // zeros (not seen in practice) falls back to the nearest handle of its component.
   for (int k = 0; k < nf; ++k) {
     const int v = free_vertex[k];

@@ -1,6 +1,6 @@
 #pragma once
 /// @file rasterize.hpp
-/// Rendering P(Θ) (SPEC §1): layers rasterised from back (largest depth) to
+/// Rendering P(Θ) (docs/method.md §2): layers rasterised from back (largest depth) to
 /// front, texture-mapped through the rest/deformed vertex pairs and
 /// alpha-composited. Alongside the colour a rendering holds, per output pixel,
 /// the visible layer and its reference point (the inverse map P⁻¹).

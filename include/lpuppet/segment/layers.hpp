@@ -1,7 +1,7 @@
 #pragma once
 /// @file layers.hpp
 /// Hard segmentation of a target frame into the layers of a registered
-/// puppet (paper §4.3, Eq. 11–14; SPEC §2.3): per layer a colour difference
+/// puppet (paper §4.3, Eq. 11–14; docs/method.md §6): per layer a colour difference
 /// and confidence (Eq. 12), a front-to-back unary cost (Eq. 11), a pairwise
 /// term over all pixel pairs within 3 px that makes cuts cheap across colour
 /// edges and contours (Eq. 13), and the energy of Eq. 14 minimised by
@@ -21,14 +21,14 @@
 /// favours the nearer layer), and thin slivers of layers behind, which show
 /// little but their outline, of the same colour as the front layer's (the
 /// smallest back layers: IoU 0.77–0.82). Those slivers are lost to the
-/// pairwise term at SPEC §2.3's w_pair = 7 (no colour edge separates two
+/// pairwise term at docs/method.md §6's w_pair = 7 (no colour edge separates two
 /// outlines of one colour; see LayerSegmentationOptions::w_pair): with
 /// w_pair = 1 they reach 0.93. The pairwise term helps when the
 /// registration is off (outline pixels 0.74 right instead of 0.65 at
 /// 3 px / 2° off); its contour factor does not help on these characters.
 /// About 30 ms on one core for 300×400 px and 8 layers.
 ///
-/// Conventions (SPEC §1): pixel centres at integer coordinates, colours in
+/// Conventions (docs/method.md §2): pixel centres at integer coordinates, colours in
 /// [0, 1], a layer's reference points are its opaque pixels (alpha ≥ 128),
 /// P(Θ, q) is the barycentric interpolation of the skinned mesh vertices
 /// (global scale included), smaller depth is nearer the viewer.
@@ -55,7 +55,7 @@
 
 namespace lpuppet {
 
-/// Every constant of SPEC §2.3, with its default and the equation it is from.
+/// Every constant of docs/method.md §6, with its default and the equation it is from.
 struct LayerSegmentationOptions {
   // --- Eq. 12: difference and confidence --------------------------------
   /// n: a reference point of layer l counts for target pixel p when it lands
@@ -66,7 +66,7 @@ struct LayerSegmentationOptions {
   /// on the offset (dx, dy) from p of each point and empty of the window: the
   /// points that land at p count most ("p and its immediate surroundings",
   /// paper §4.3). 0 (or less): every point of the window alike, the mean of
-  /// SPEC §2.3. With the plain mean a front layer (Eq. 11) takes the pixels
+  /// docs/method.md §6. With the plain mean a front layer (Eq. 11) takes the pixels
   /// of a layer behind it within about a pixel of its edge, and the thin
   /// slivers a back layer shows beside it. Measured at the true pose
   /// (tests/segment): pixel accuracy 0.985 → 0.989, the IoU of the smallest
@@ -79,7 +79,7 @@ struct LayerSegmentationOptions {
   /// receive a maximum difference penalty"] A character pixel of the target
   /// that the posed opaque part of layer l does not cover counts, in the
   /// windows around it, as one point of l with the maximum difference 1.
-  /// Without it (the plain mean of SPEC §2.3) a layer is fully confident up
+  /// Without it (the plain mean of docs/method.md §6) a layer is fully confident up
   /// to n px outside its region, and the front-to-back unary (Eq. 11) lets a
   /// front layer bleed n px into the layers behind it (measured: pixel
   /// accuracy 0.88 instead of 0.985 at the true pose, tests/segment/layers.cpp).
@@ -92,7 +92,7 @@ struct LayerSegmentationOptions {
   bool front_priority = true;
 
   // --- Eq. 13: pairwise ---------------------------------------------------
-  /// w_pair (SPEC §2.3: 7). It decides the thin slivers a layer behind shows
+  /// w_pair (docs/method.md §6: 7). It decides the thin slivers a layer behind shows
   /// beside the one in front, mostly its outline, of the front layer's
   /// outline colour: a cut through flat colour costs about 5 a pixel of its
   /// length at 7, while the unary gains at most w_unary a pixel, so the front
@@ -112,15 +112,15 @@ struct LayerSegmentationOptions {
   /// graph (0: none; the pairs at 3 px weigh w_pair e⁻⁹, about 1e-4 w_pair).
   double min_pair_weight = 0.0;
 
-  // --- C, the contour probability of Eq. 13 (SPEC §2.3) -------------------
+  // --- C, the contour probability of Eq. 13 (docs/method.md §6) -------------------
   /// Canny (Canny 1986) hysteresis thresholds: these percentiles of the L2
   /// Sobel gradient magnitude of the 8-bit colour target (strongest channel)
   /// over its character pixels where the gradient is non-zero [choice].
   double canny_low_percentile = 0.5;
   double canny_high_percentile = 0.8;
-  double contour_blur = 1.0;  ///< σ of the Gaussian blur of the edge map, px (SPEC: 1 px)
+  double contour_blur = 1.0;  ///< σ of the Gaussian blur of the edge map, px (the paper: 1 px)
 
-  // --- narrow band (SPEC §2.3) ---------------------------------------------
+  // --- narrow band (docs/method.md §6) ---------------------------------------------
   /// Only pixels within band_radius px of a boundary of the starting labels
   /// (the best unary label per pixel; a boundary pixel has a neighbour of
   /// Eq. 13 with another label), or whose label is uncertain, or that no
@@ -138,7 +138,7 @@ struct LayerSegmentationOptions {
   /// layers that reach it (c_l(p) > 0: the others cost the maximum unary
   /// w_unary) and the starting labels within band_radius px (a square), so
   /// that a part of a layer its puppet layer does not cover (disoccluded,
-  /// still to be textured, SPEC §2.5) can still be labelled with it.
+  /// still to be textured, docs/method.md §7.7) can still be labelled with it.
   /// Unreached pixels may take any layer. Each expansion move then holds only
   /// the pixels near its layer. Needs at most 64 layers (else ignored).
   bool restrict_labels = true;
@@ -612,7 +612,7 @@ inline double layer_energy(const LayerSegmentation& seg, const ImageF& rgb, cons
 }
 
 /// Segments the character pixels of a target frame into the layers of a
-/// puppet registered at `pose` (SPEC §2.3): confidences (Eq. 12), unary costs
+/// puppet registered at `pose` (docs/method.md §6): confidences (Eq. 12), unary costs
 /// (Eq. 11), contour probability and pairwise weights (Eq. 13), then
 /// α-expansion on the energy of Eq. 14 from the best unary label, with the
 /// narrow band of the options.

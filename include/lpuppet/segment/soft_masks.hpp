@@ -1,7 +1,7 @@
 #pragma once
 /// @file soft_masks.hpp
-/// Soft masks of the layers of a target frame (paper §4.3, Eq. 15–16; SPEC
-/// §2.4): the hard segmentation (layers.hpp) grown, per layer, by the
+/// Soft masks of the layers of a target frame (paper §4.3, Eq. 15–16;
+/// docs/method.md §6.6): the hard segmentation (layers.hpp) grown, per layer, by the
 /// pixels whose own label is doubtful and that lie near the layer, so that
 /// the next registration step may still match them to it.
 ///
@@ -22,7 +22,7 @@
 /// got wrong, at a pose 3 px / 2° off about a quarter, and they add about 2.5
 /// times the mislabelled area (2.6x and 2.5x; 3.5x with the plain window of
 /// Eq. 12, LayerSegmentationOptions::window_sigma = 0), mostly doubtful but
-/// correct pixels along every label boundary: SPEC §2.4's "at most twice" is
+/// correct pixels along every label boundary: docs/method.md §6.6's "at most twice" is
 /// not reached with its constants, the window of Eq. 12 making every pixel
 /// within a few px of a boundary doubtful.
 #include <algorithm>
@@ -43,7 +43,7 @@
 
 namespace lpuppet {
 
-/// The constants of SPEC §2.4, with their defaults and equations.
+/// The constants of docs/method.md §6.6, with their defaults and equations.
 struct SoftMaskOptions {
   int window = 5;                  ///< n of Eq. 15, px (c_l(p) of Eq. 12 comes with the segmentation)
   double uncertain_factor = 0.75;  ///< p is doubtful when c_{L(p)}(p) < uncertain_factor · c(l)
@@ -130,7 +130,7 @@ inline ImageF backward_confidence(const Puppet& puppet, const Pose& pose, int la
   return out;
 }
 
-/// The soft masks of SPEC §2.4 from a hard segmentation of the same frame
+/// The soft masks of docs/method.md §6.6 from a hard segmentation of the same frame
 /// at the same pose (segment_layers(puppet, pose, rgb, mask)).
 inline SoftMasks soft_masks(const Puppet& puppet, const Pose& pose, const ImageF& rgb, const Mask& mask,
                             const LayerSegmentation& seg, const SoftMaskOptions& options = {}) {

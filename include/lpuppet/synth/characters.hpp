@@ -101,7 +101,7 @@ struct CharacterOptions {
 struct GeneratedCharacter {
   CharacterKind kind = CharacterKind::articulated;
   std::uint64_t seed = 0;
-  /// What a user would hand over (SPEC §6): layers with names, images
+  /// What a user would hand over (docs/method.md §10): layers with names, images
   /// ("torso.png"...), depths, parents, handles on opaque pixels, joints within
   /// 3 px of opaque pixels of both layers. Not built: call built_puppet() or
   /// build_puppet(). Its centroid is already set (opaque_centroid).

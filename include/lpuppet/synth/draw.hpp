@@ -7,7 +7,7 @@
 ///
 /// Canvases are OpenCV images in RGB order (never written by OpenCV's
 /// imwrite, so the BGR convention does not matter here): `shape` CV_8UC1
-/// 0/255, `color` CV_8UC3. Coordinates are reference pixels (SPEC §1);
+/// 0/255, `color` CV_8UC3. Coordinates are reference pixels (docs/method.md §2);
 /// primitives take sub-pixel positions.
 #include <algorithm>
 #include <cmath>

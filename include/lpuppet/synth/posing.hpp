@@ -6,7 +6,7 @@
 ///
 /// Kinematics. Every handle gets a rigid world transform G_k (a rotation
 /// angle and where it takes one point); its parameters are θ_k = angle(G_k),
-/// t_k = G_k(h_k) − h_k, so that T_k = G_k (SPEC §1).
+/// t_k = G_k(h_k) − h_k, so that T_k = G_k (docs/method.md §2).
 /// - The root layer turns by the body rotation about its opaque centroid and
 ///   moves by the translation.
 /// - A child layer starts from its parent's local transform at its (first)
