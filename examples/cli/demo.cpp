@@ -334,9 +334,9 @@ int run_demo(int argc, char** argv) {
   std::printf("the commands below run in %s/ as a user would run them there\n", out.c_str());
 
   // Fit the frames exactly as a user would: lpuppet fit on the frame files.
-  std::vector<std::string> fit_args = {"lpuppet", "fit", "--puppet", "character/puppet", "--out", "fitted", "--quiet"};
+  std::vector<std::string> fit_args = {"lpuppet", "fit", "--puppet", "character/puppet", "--out", "fitted"};  // progress a frame on stderr
   fit_args.insert(fit_args.end(), frame_files.begin(), frame_files.end());
-  std::printf("fit: %s\n", shown(fit_args, 7).c_str());
+  std::printf("fit: %s\n", shown(fit_args, 6).c_str());
   std::fflush(stdout);
   auto t = Clock::now();
   run_command(run_fit, fit_args, dir);
@@ -516,7 +516,7 @@ int run_demo(int argc, char** argv) {
               "The puppet as lpuppet sees it: its layers with their meshes, handles (dots) and joints (crosses), left; "
               "the skinning weights, each handle's colour blended, right.");
 
-  h << "<h2>The fit</h2>\n<p><code>" << html_escape(shown(fit_args, 7)) << "</code></p>\n"
+  h << "<h2>The fit</h2>\n<p><code>" << html_escape(shown(fit_args, 6)) << "</code></p>\n"
     << figure("sheet.png",
               "Top: the frames. Middle: the fitted puppet (the frame warped back by the fit) over each frame. "
               "Bottom: the puppet at the known pose over each frame (the best any fit can do).")

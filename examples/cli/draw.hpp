@@ -17,10 +17,11 @@
 
 namespace lpuppet::cli {
 
-/// A distinct colour per index (BGR, 0..255), golden-angle hues.
+/// A distinct colour per index (BGR, 0..255): golden-angle hues, odd indices
+/// darker, so that the hues that come back close (1 and 6) still differ.
 inline cv::Scalar index_colour(int i) {
   const double h = std::fmod(i * 137.50776, 360.0);
-  cv::Mat hsv(1, 1, CV_8UC3, cv::Scalar(h / 2, 200, 230)), bgr;
+  cv::Mat hsv(1, 1, CV_8UC3, cv::Scalar(h / 2, 200, i % 2 ? 175 : 235)), bgr;
   cv::cvtColor(hsv, bgr, cv::COLOR_HSV2BGR);
   const cv::Vec3b c = bgr.at<cv::Vec3b>(0, 0);
   return cv::Scalar(c[0], c[1], c[2]);
