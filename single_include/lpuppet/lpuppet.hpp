@@ -14622,6 +14622,8 @@ constexpr double kMaxDepth = 1e6;                                          ///< 
 constexpr double kJointReach = 3.0;   ///< docs/method.md §2/§6: a joint lies within 3 px of opaque pixels of both layers
 constexpr int kMaxLayers = 255;       ///< docs/method.md §10: labels are 8-bit, k = 1 + layer index
 constexpr int kMinCanvasSide = 8;     ///< layer images smaller than this on a side are refused (too small to mesh and fit)
+/// Layer images larger than this are refused, as frames are (io/frame_io.hpp, kMaxFramePixels): the fit's memory grows with the area.
+constexpr std::uint64_t kMaxCanvasPixels = std::uint64_t(2048) * 2048;
 constexpr double kMinHandleGap = 1.0; ///< handles of one layer closer than this coincide
 
 /// A relative plain file name inside the puppet folder: no folder part, not
@@ -14798,7 +14800,14 @@ inline Puppet read_puppet_checked(const std::string& dir, const std::string& fil
     const std::string png = (fs::path(dir) / s.image).string();
     const std::string who = "layer " + sq(s.name);
     try {
+      const auto [hw, hh] = png_file_size(png);  // refused before decoding: a small file can claim a giant image
+      if (hw * hh > kMaxCanvasPixels)
+        throw Error(png, "image is " + std::to_string(hw) + "x" + std::to_string(hh) +
+                             " px; a puppet is at most 4.2 million pixels (2048x2048): scale it down");
       read_rgba(png, l.texture, l.alpha);
+      if (static_cast<std::uint64_t>(l.alpha.width) * static_cast<std::uint64_t>(l.alpha.height) > kMaxCanvasPixels)
+        throw Error(png, "image is " + std::to_string(l.alpha.width) + "x" + std::to_string(l.alpha.height) +
+                             " px; a puppet is at most 4.2 million pixels (2048x2048): scale it down");
     } catch (const Error& e) {
       throw Error(e.file(), who + ": " + e.problem());
     }

@@ -411,6 +411,20 @@ TEST_CASE("puppet_io: images") {
     CHECK_HAS(m, (dir / "head.png").string());
     CHECK_HAS(m, "layer 'head' has no opaque pixel");
   }
+  SUBCASE("layer images too small, or claiming a giant size (refused from the header, before decoding)") {
+    const fs::path dir = make_puppet("bad", j);
+    for (const char* name : {"torso.png", "head.png", "arm_L.png"})
+      REQUIRE(cv::imwrite((dir / name).string(), cv::Mat(3, 3, CV_8UC4, cv::Scalar(1, 1, 1, 255))));
+    std::string m = error_of([&] { read_puppet(dir.string()); });
+    CHECK_HAS(m, (dir / "torso.png").string());
+    CHECK_HAS(m, "image is 3x3 px, too small for a puppet");
+    const unsigned char head[] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n', 0, 0, 0, 13, 'I', 'H', 'D', 'R',
+                                  0, 0, 0x3e, 0x80, 0, 0, 0x3e, 0x80, 8, 6, 0, 0, 0};  // 16000 x 16000, no pixels
+    std::ofstream((dir / "torso.png").string(), std::ios::binary).write(reinterpret_cast<const char*>(head), sizeof head);
+    m = error_of([&] { read_puppet(dir.string()); });
+    CHECK_HAS(m, (dir / "torso.png").string());
+    CHECK_HAS(m, "image is 16000x16000 px; a puppet is at most 4.2 million pixels");
+  }
   SUBCASE("an RGB PNG is fully opaque") {
     const fs::path dir = make_puppet("rgb", j);
     cv::Mat rgb(H, W, CV_8UC3, cv::Scalar(10, 20, 30));
