@@ -139,7 +139,7 @@ int run_fit(int argc, char** argv) {
     return 0;
   }
   const std::string dir = args.required("puppet"), out = args.required("out");
-  if (args.positional().empty()) throw UsageError("lpuppet fit", "no frames given (see --help)");
+  if (args.positional().empty()) throw UsageError("", "no frames given (see --help)");
   std::string from = args.get("from", "parent");
   if (from == "previous") from = "parent";
   if (from != "parent" && from != "reference")
@@ -177,7 +177,7 @@ int run_fit(int argc, char** argv) {
   video_options.every = static_cast<int>(args.integer("every", 1, 1, 1000000));
   video_options.source = source;
   video_options.masks_dir = masks;
-  check_output_apart(out, {{dir, "the puppet folder"}, {masks, "the masks folder"}});
+  check_output_apart(out, {{dir, "the puppet folder"}});  // the masks are protected by the manifest: fit writes no name of theirs
 
   // Everything that can be checked before the first frame is checked here.
   const Puppet puppet = load_puppet(dir);
@@ -356,7 +356,13 @@ int run_fit(int argc, char** argv) {
                    name.c_str(), pf.parent.empty() ? "the reference" : pf.parent.c_str(), r.iterations,
                    r.iterations == 1 ? "" : "s", r.converged ? " (converged)" : "", r.confidence, f.seconds);
   };
-  const SequenceResult result = fit_sequence(model.puppet, input, job, callbacks);
+  SequenceResult result;
+  try {
+    result = fit_sequence(model.puppet, input, job, callbacks);
+  } catch (...) {
+    if (!quiet && tty) std::fputc('\n', stderr);  // end the progress line before the error
+    throw;
+  }
   if (!quiet && N > 1) {
     std::fprintf(stderr, "fitting order (%.2f s):", result.order_seconds);
     for (int i : result.breadth_first) {

@@ -83,8 +83,8 @@ int run_generate(int argc, char** argv) {
   const std::string out = args.required("out");
   const int frames = static_cast<int>(args.integer("frames", 6, 1, 1000));
   CharacterOptions options;
-  options.width = static_cast<int>(args.integer("width", 300, 120, 4096));
-  options.height = static_cast<int>(args.integer("height", 400, 160, 4096));
+  options.width = static_cast<int>(args.integer("width", 300, 120, 2048));
+  options.height = static_cast<int>(args.integer("height", 400, 160, 2048));  // a puppet is at most 2048 x 2048
   const GeneratedCharacter gc = make_character(kind, static_cast<std::uint64_t>(seed), options);
   const std::vector<Pose> poses = random_sequence(gc.truth, static_cast<std::uint64_t>(seed), frames);
   OutputFolder folder(out, "lpuppet generate");

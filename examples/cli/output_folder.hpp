@@ -7,7 +7,6 @@
 #include <lpuppet/core/error.hpp>
 #include <lpuppet/io/file_util.hpp>
 
-#include <chrono>
 #include <filesystem>
 #include <fstream>
 #include <set>
@@ -37,15 +36,21 @@ inline bool within(const std::filesystem::path& inner, const std::filesystem::pa
   return true;
 }
 
-/// Every regular file under `dir`, relative to it, '/'-separated.
+/// Every entry under `dir` that is not a folder (files, symlinks, others),
+/// relative to it, '/'-separated. Throws when the folder cannot be listed
+/// whole, so that a check built on it never passes for want of reading.
 inline std::vector<std::string> files_under(const std::filesystem::path& dir) {
   namespace fs = std::filesystem;
   std::vector<std::string> out;
   std::error_code ec;
-  for (fs::recursive_directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+  fs::recursive_directory_iterator it(dir, fs::directory_options::none, ec), end;
+  for (; !ec && it != end; it.increment(ec)) {
     std::error_code e2;
-    if (!it->is_directory(e2)) out.push_back(it->path().lexically_relative(dir).generic_string());
+    const fs::file_status st = it->symlink_status(e2);
+    if (e2) throw Error(it->path().string(), "cannot be read (" + e2.message() + ")");
+    if (!fs::is_directory(st)) out.push_back(it->path().lexically_relative(dir).generic_string());
   }
+  if (ec) throw Error(dir.string(), "cannot be listed (" + ec.message() + ")");
   return out;
 }
 
@@ -80,17 +85,19 @@ inline std::string manifest_text(const std::string& kind, const std::set<std::st
 
 /// Refuses an existing, non-empty `dir` that is not an earlier output of
 /// `kind` (no manifest, or another command's).
-inline Manifest earlier_output(const std::string& dir, const std::string& kind) {
+/// @param shown  the folder as the user named it, for messages
+inline Manifest earlier_output(const std::string& dir, const std::string& kind, const std::string& shown) {
   namespace fs = std::filesystem;
   std::error_code ec;
   if (!fs::exists(dir, ec)) return {};
-  if (!fs::is_directory(dir, ec)) throw Error(dir, "exists and is not a folder");
+  if (!fs::is_directory(dir, ec)) throw Error(shown, "exists and is not a folder");
   if (fs::is_empty(dir, ec)) return {};
   Manifest m = read_manifest(dir);
   if (!m.found)
-    throw Error(dir, "is a non-empty folder that is not an earlier lpuppet output; choose a new or empty folder");
+    throw Error(shown, "is a non-empty folder that is not an earlier lpuppet output (it has no " + std::string(kOutputManifest) +
+                         "); choose a new or empty folder");
   if (m.kind != kind)
-    throw Error(dir, "is an output of " + (m.kind.empty() ? std::string("another command") : m.kind) + ", not of " + kind +
+    throw Error(shown, "is an output of " + (m.kind.empty() ? std::string("another command") : m.kind) + ", not of " + kind +
                          "; choose another folder");
   return m;
 }
@@ -122,7 +129,7 @@ class FolderManifest {
   /// replaced whole; "" none).
   void check(const std::vector<std::string>& planned, const std::string& replaced) {
     namespace fs = std::filesystem;
-    listed_ = earlier_output(dir_, kind_).files;
+    listed_ = earlier_output(dir_, kind_, dir_).files;
     std::error_code ec;
     auto refuse = [&](const std::string& f) {
       throw Error(dir_, "holds " + f + ", which lpuppet did not write; not writing over it (move the file, or choose another output folder)");
@@ -160,22 +167,22 @@ class OutputFolder {
   /// @param kind    the command, "lpuppet animate": an earlier output is
   ///                 replaced only if that command wrote it
   OutputFolder(std::string target, std::string kind, const std::vector<std::pair<std::string, std::string>>& inputs = {})
-      : target_(std::move(target)), kind_(std::move(kind)) {
+      : shown_(std::move(target)), kind_(std::move(kind)) {
     namespace fs = std::filesystem;
-    check_output_apart(target_, inputs);
-    const Manifest earlier = earlier_output(target_, kind_);
-    if (earlier.found)
-      for (const std::string& f : output_detail::files_under(target_))
-        if (f != kOutputManifest && !earlier.files.count(f))
-          throw Error(target_, "holds " + f + ", which lpuppet did not write; not replacing the folder (move the file, or choose another output folder)");
+    check_output_apart(shown_, inputs);
+    // The folder itself: absolute, without `.`, `..` or a trailing separator.
+    fs::path t = fs::absolute(fs::path(shown_)).lexically_normal();
+    if (t.filename().empty()) t = t.parent_path();
+    if (t.filename().empty() || t.filename() == "." || t.filename() == ".." || t == t.root_path())
+      throw Error(shown_, "cannot be an output folder (name a folder to create or replace)");
+    target_ = t.string();
+    check_replaceable();
     std::error_code ec;
-    const fs::path parent = fs::absolute(fs::path(target_)).parent_path();
+    const fs::path parent = t.parent_path();
     fs::create_directories(parent, ec);
     if (ec) throw Error(parent.string(), "cannot create the folder (" + ec.message() + ")");
-    const auto stamp = std::chrono::steady_clock::now().time_since_epoch().count();
-    tmp_ = (parent / ("." + fs::path(target_).filename().string() + ".tmp-" + std::to_string(stamp))).string();
-    fs::create_directories(tmp_, ec);
-    if (ec) throw Error(tmp_, "cannot create the folder (" + ec.message() + ")");
+    tmp_ = (parent / ("." + t.filename().string() + ".tmp-" + io_detail::unique_suffix())).string();
+    if (!fs::create_directory(tmp_, ec) || ec) throw Error(tmp_, "cannot create the folder (" + ec.message() + ")");
   }
   ~OutputFolder() {
     if (!committed_) {
@@ -189,24 +196,47 @@ class OutputFolder {
   /// Where to write now.
   const std::string& path() const { return tmp_; }
 
-  /// Writes the manifest and puts the finished folder in place of the target.
+  /// Writes the manifest and puts the finished folder in place of the target:
+  /// the old folder (checked again) moved aside, the new one in, the old one
+  /// removed; on a failure the old folder is put back.
   void commit() {
     namespace fs = std::filesystem;
     const std::vector<std::string> files = output_detail::files_under(tmp_);
     io_detail::write_file_atomic((fs::path(tmp_) / kOutputManifest).string(),
                                  manifest_text(kind_, std::set<std::string>(files.begin(), files.end())));
+    check_replaceable();  // again: the user may have added a file while the work ran
     std::error_code ec;
-    if (fs::exists(target_, ec)) {
-      fs::remove_all(target_, ec);
-      if (ec) throw Error(target_, "cannot replace the folder (" + ec.message() + ")");
+    const fs::path t(target_);
+    if (fs::exists(t, ec)) {
+      const fs::path old = t.parent_path() / ("." + t.filename().string() + ".old-" + io_detail::unique_suffix());
+      fs::rename(t, old, ec);
+      if (ec) throw Error(shown_, "cannot replace the folder (" + ec.message() + ")");
+      fs::rename(tmp_, t, ec);
+      if (ec) {
+        const std::string why = ec.message();
+        fs::rename(old, t, ec);
+        throw Error(shown_, "cannot move the output into place (" + why + ")");
+      }
+      fs::remove_all(old, ec);
+    } else {
+      fs::rename(tmp_, t, ec);
+      if (ec) throw Error(shown_, "cannot move the output into place (" + ec.message() + ")");
     }
-    fs::rename(tmp_, target_, ec);
-    if (ec) throw Error(target_, "cannot move the output into place (" + ec.message() + ")");
     committed_ = true;
   }
 
  private:
-  std::string target_, kind_, tmp_;
+  /// Refuses a target that is not new, empty or an earlier output of this
+  /// command holding only what lpuppet wrote.
+  void check_replaceable() const {
+    const Manifest earlier = earlier_output(target_, kind_, shown_);
+    if (earlier.found)
+      for (const std::string& f : output_detail::files_under(target_))
+        if (f != kOutputManifest && !earlier.files.count(f))
+          throw Error(shown_, "holds " + f + ", which lpuppet did not write; not replacing the folder (move the file, or choose another output folder)");
+  }
+
+  std::string shown_, target_, kind_, tmp_;
   bool committed_ = false;
 };
 

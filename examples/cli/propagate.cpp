@@ -97,7 +97,7 @@ int run_propagate(int argc, char** argv) {
   namespace fs = std::filesystem;
   const std::string fitted = args.required("fitted"), out = args.required("out");
   if (edit_args.empty()) throw UsageError("--edit", "is required (see --help)");
-  if (args.positional().empty()) throw UsageError("lpuppet propagate", "no frames given (see --help)");
+  if (args.positional().empty()) throw UsageError("", "no frames given (see --help)");
   const bool quiet = args.flag("quiet");
   PropagateOptions options;
   if (args.has("background")) options.background = parse_colour(args.get("background"));

@@ -25,7 +25,9 @@ const char* kHelp =
     "  --puppet DIR   the puppet folder\n"
     "  --pose FILE    poses: {\"frames\": [{\"image\": ..., \"scale\": s, \"layers\": {...}}]}\n"
     "  --out DIR      writes STEM.png (RGBA) and STEM.labels.png (0 background,\n"
-    "                 k = 1 + layer index) per frame, STEM from the frame's image name\n"
+    "                 k = 1 + layer index) per frame, STEM from the frame's image name;\n"
+    "                 DIR is new, empty or an earlier output of lpuppet render, replaced\n"
+    "                 whole when every frame is rendered\n"
     "  --width W, --height H   output size (default: the puppet's reference size)\n";
 }  // namespace
 

@@ -13550,9 +13550,10 @@ namespace lpuppet {
 
 /// How a frame's character mask is found.
 struct FrameSource {
-  /// RGB on this background colour ([0, 1] per channel), for frames without
-  /// transparency; unset: the file's alpha. A frame that has transparent
-  /// pixels keeps its alpha even when a background colour is given.
+  /// RGB on this background colour ([0, 1] per channel), for frames whose
+  /// alpha would make (almost) the whole frame the character (no alpha, or
+  /// an opaque one); unset: the file's alpha. A frame whose alpha leaves more
+  /// than 2 % of it transparent keeps its alpha even when a colour is given.
   std::optional<std::array<float, 3>> background;
   /// A mask image given with the frame ("" for none): its alpha if it has one, else grey >= 128.
   std::string mask_path;
@@ -13600,23 +13601,24 @@ inline std::array<float, 3> border_colour(const ImageF& rgb) {
 }  // namespace io_detail
 
 /// Refuses a frame whose character is (almost) the whole frame, saying which
-/// way of giving the mask to use instead.
+/// way of giving the mask to use instead. A mask file is taken as given (a
+/// close-up may fill the frame): only masks found from alpha or a colour are refused.
 /// @param background  the colour the mask was made from (origin background)
 inline void check_character_extent(const TargetFrame& f, const std::string& file, MaskOrigin origin,
                                    const std::optional<std::array<float, 3>>& background = std::nullopt) {
   const double area = static_cast<double>(f.rgb.width) * f.rgb.height;
   const double cover = static_cast<double>(character_pixel_count(f.mask)) / std::max(1.0, area);
-  if (cover <= kMaxCharacterCover) return;
+  if (cover <= kMaxCharacterCover || origin == MaskOrigin::mask_file) return;
   const std::string pct = std::to_string(static_cast<int>(std::floor(100 * cover))) + "%";
   switch (origin) {
     case MaskOrigin::alpha:
-      throw Error(file, "the character would be " + pct + " of the frame (it has no transparent pixels): give the background colour (--background R,G,B) or masks (--masks DIR)");
+      throw Error(file, "the character would be " + pct + " of the frame (its alpha is missing or opaque): give the background colour (--background R,G,B) or masks (--masks DIR)");
     case MaskOrigin::background:
       throw Error(file, "the character would be " + pct + " of the frame: almost none of its border has the background colour " +
                             io_detail::colour_text(*background) + " (the border is mostly " +
                             io_detail::colour_text(io_detail::border_colour(f.rgb)) + "); give that colour to --background, or masks (--masks DIR)");
     case MaskOrigin::mask_file:
-      throw Error(file, "the mask covers " + pct + " of the frame: the character must be a part of it");
+      return;
   }
 }
 
@@ -13637,8 +13639,10 @@ inline TargetFrame read_frame(const std::string& path, const FrameSource& source
   if (static_cast<std::uint64_t>(f.rgb.width) * static_cast<std::uint64_t>(f.rgb.height) > kMaxFramePixels)
     throw too_large(static_cast<std::uint64_t>(f.rgb.width), static_cast<std::uint64_t>(f.rgb.height));
   MaskOrigin from = MaskOrigin::alpha;
-  bool transparent = false;
-  for (std::uint8_t a : alpha.data) transparent = transparent || a < 255;
+  // The alpha says where the character is when it leaves some of the frame
+  // transparent; an RGB file reads as opaque alpha.
+  const double area = static_cast<double>(f.rgb.width) * f.rgb.height;
+  const bool transparent = static_cast<double>(character_pixel_count(alpha)) <= kMaxCharacterCover * area;
   if (!source.mask_path.empty()) {
     from = MaskOrigin::mask_file;
     f.mask = read_mask(source.mask_path);
@@ -14391,8 +14395,7 @@ J pose_json(const Puppet& puppet, const Pose& pose, const Where& w) {
     J handles = J::array();
     const Eigen::VectorXd& p = pose.layers[static_cast<std::size_t>(l)];
     for (Eigen::Index h = 0; 3 * h + 2 < p.size(); ++h)
-      handles.push_back({finite_for_writing(wrap_angle(p[3 * h]), wl, "θ"),  // written in (−π, π]
-                         finite_for_writing(p[3 * h + 1], wl, "tx"),
+      handles.push_back({finite_for_writing(p[3 * h], wl, "θ"), finite_for_writing(p[3 * h + 1], wl, "tx"),
                          finite_for_writing(p[3 * h + 2], wl, "ty")});
     layers[puppet.layers[l].name] = handles;
   }

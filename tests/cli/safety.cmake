@@ -27,7 +27,8 @@ function(expect status pattern)
 endfunction()
 
 function(no_leftovers dir)
-  file(GLOB_RECURSE left ${dir}/*.tmp* ${dir}/.*tmp*)
+  file(GLOB_RECURSE left LIST_DIRECTORIES true ${dir}/*)
+  list(FILTER left INCLUDE REGEX "/[^/]*(\\.tmp|\\.old-)[^/]*$")
   if(left)
     message(FATAL_ERROR "temporary files left behind: ${left}")
   endif()
@@ -75,7 +76,7 @@ if(EXISTS ${W}/x)
 endif()
 # The whole rectangle as the character, or a background colour the border does not have.
 expect(0 "rendered 1 frame\n" ${LPUPPET} render --puppet ${puppet} --pose ${W}/one.json --out ${W}/grey)
-expect(1 "tiny.labels.png: the character would be 100% of the frame \\(it has no transparent pixels\\): give the background colour \\(--background R,G,B\\) or masks \\(--masks DIR\\)"
+expect(1 "tiny.labels.png: the character would be 100% of the frame \\(its alpha is missing or opaque\\): give the background colour \\(--background R,G,B\\) or masks \\(--masks DIR\\)"
        ${fit} --out ${W}/x ${W}/grey/tiny.labels.png)
 expect(1 "almost none of its border has the background colour 255,255,255 \\(the border is mostly 0,0,0\\)"
        ${fit} --out ${W}/x --background 255,255,255 ${W}/grey/tiny.labels.png)
@@ -129,6 +130,12 @@ expect(1 "is a non-empty folder that is not an earlier lpuppet output" ${fit} --
 # An earlier output of animate/render is replaced whole only when it holds nothing else.
 expect(0 "" ${LPUPPET} render --puppet ${puppet} --pose ${W}/one.json --out ${W}/rendered)
 expect(0 "" ${LPUPPET} render --puppet ${puppet} --pose ${W}/one.json --out ${W}/rendered)
+# The folder named with a trailing separator is the same folder, replaced as well.
+expect(0 "rendered 1 frame\n" ${LPUPPET} render --puppet ${puppet} --pose ${W}/one.json --out ${W}/rendered/)
+expect(0 "rendered 1 frame\n" ${LPUPPET} render --puppet ${puppet} --pose ${W}/one.json --out ${W}/./rendered/)
+if(NOT EXISTS ${W}/rendered/tiny.png OR NOT EXISTS ${W}/rendered/.lpuppet-output)
+  message(FATAL_ERROR "render --out DIR/ lost its output")
+endif()
 file(WRITE ${W}/rendered/keep.txt "mine")
 expect(1 "holds keep.txt, which lpuppet did not write" ${LPUPPET} render --puppet ${puppet} --pose ${W}/one.json --out ${W}/rendered)
 

@@ -287,24 +287,21 @@ TEST_CASE("read_frame: a frame that cannot be fitted is refused before the fit, 
     const std::string what = error_of([&] { read_frame(p); });
     INFO(what);
     CHECK(has(what, p));
-    CHECK(has(what, "no transparent pixels"));
+    CHECK(has(what, "its alpha is missing or opaque"));
     CHECK(has(what, "--background R,G,B"));
     CHECK(has(what, "--masks DIR"));
   }
-  SUBCASE("a mask that covers the frame") {
+  SUBCASE("a mask file that covers the frame is taken as given (a close-up)") {
     const std::string p = path_of("covered.png"), m = path_of("covered.mask.png");
     write_rgb_png(p, plain(40, 30, kWhite));
     Mask all(40, 30, 1, 255);
-    all(0, 0) = 0;  // 1 pixel of 1200 background: still > 98 % character
+    all(0, 0) = 0;
     write_mask_png(m, all);
     FrameSource src;
     src.mask_path = m;
-    const std::string what = error_of([&] { read_frame(p, src); });
-    INFO(what);
-    CHECK(has(what, m));
-    CHECK(has(what, "covers 99%"));
+    CHECK(character_pixel_count(read_frame(p, src).mask) == 40 * 30 - 1);
   }
-  SUBCASE("a frame with transparent pixels keeps its alpha when given a background colour") {
+  SUBCASE("a frame whose alpha leaves part of it transparent keeps its alpha when given a background colour") {
     const std::string p = path_of("alpha_and_background.png");
     Mask a(20, 20, 1, 0);
     for (int y = 5; y < 10; ++y)
@@ -316,7 +313,9 @@ TEST_CASE("read_frame: a frame that cannot be fitted is refused before the fit, 
     const TargetFrame f = read_frame(p, src, &origin);
     CHECK(origin == MaskOrigin::alpha);
     CHECK(f.mask.data == a.data);
-    write_rgba_png(p, plain(20, 20, kWhite), Mask(20, 20, 1, 255));  // opaque alpha: the colour is used
+    Mask nearly(20, 20, 1, 255);
+    nearly(3, 3) = 254;  // an opaque export with one soft pixel: the colour is used
+    write_rgba_png(p, plain(20, 20, kWhite), nearly);
     const std::string what = error_of([&] { read_frame(p, src); });
     CHECK(has(what, "empty frame"));
   }

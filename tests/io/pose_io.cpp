@@ -297,22 +297,3 @@ TEST_CASE("pose_io: track points and tracks.json") {
   }
 }
 
-TEST_CASE("pose_io: angles are written in (-pi, pi], the same rotation") {
-  const Puppet p = test_puppet();
-  Pose pose = Pose::reference(p);
-  const double pi = 3.14159265358979323846;
-  pose.layers[0][0] = 8.0;            // a fit that turned more than a full turn
-  pose.layers[0][3] = -pi;            // -pi is written as pi
-  pose.layers[1][0] = -7.5;
-  const json j = pose_to_json(p, pose);
-  const double a = j["layers"]["torso"][0][0], b = j["layers"]["torso"][1][0], c = j["layers"]["arm.L"][0][0];
-  for (double v : {a, b, c}) {
-    CHECK(v > -pi);
-    CHECK(v <= pi);
-  }
-  CHECK(a == doctest::Approx(8.0 - 2 * pi));
-  CHECK(b == doctest::Approx(pi));
-  CHECK(c == doctest::Approx(-7.5 + 2 * pi));
-  CHECK(std::cos(a) == doctest::Approx(std::cos(8.0)));
-  CHECK(std::sin(a) == doctest::Approx(std::sin(8.0)));
-}

@@ -62,8 +62,7 @@ J pose_json(const Puppet& puppet, const Pose& pose, const Where& w) {
     J handles = J::array();
     const Eigen::VectorXd& p = pose.layers[static_cast<std::size_t>(l)];
     for (Eigen::Index h = 0; 3 * h + 2 < p.size(); ++h)
-      handles.push_back({finite_for_writing(wrap_angle(p[3 * h]), wl, "θ"),  // written in (−π, π]
-                         finite_for_writing(p[3 * h + 1], wl, "tx"),
+      handles.push_back({finite_for_writing(p[3 * h], wl, "θ"), finite_for_writing(p[3 * h + 1], wl, "tx"),
                          finite_for_writing(p[3 * h + 2], wl, "ty")});
     layers[puppet.layers[l].name] = handles;
   }
