@@ -7,12 +7,15 @@ set(LPUPPET_TEST_DEFINITIONS
   LPUPPET_TEST_TMP="${CMAKE_CURRENT_BINARY_DIR}/tmp")
 
 # Against the single header: every modular header the tests include is
-# replaced by a forwarding header to single_include/lpuppet/lpuppet.hpp.
+# replaced by a forwarding header to single_include/lpuppet/lpuppet.hpp (the
+# generator's, synth/, to single_include/lpuppet/lpuppet_synth.hpp).
 if(LPUPPET_SINGLE_INCLUDE)
   set(shim_dir ${CMAKE_CURRENT_BINARY_DIR}/single_header_shims)
   file(GLOB_RECURSE modular RELATIVE ${PROJECT_SOURCE_DIR}/include CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/include/lpuppet/*.hpp)
   foreach(h IN LISTS modular)
-    if(NOT h STREQUAL "lpuppet/lpuppet.hpp")
+    if(h STREQUAL "lpuppet/synth.hpp" OR h MATCHES "^lpuppet/synth/")
+      file(WRITE ${shim_dir}/${h} "#pragma once\n#include <lpuppet/lpuppet_synth.hpp>\n")  # the generator's own
+    elseif(NOT h STREQUAL "lpuppet/lpuppet.hpp")
       file(WRITE ${shim_dir}/${h} "#pragma once\n#include <lpuppet/lpuppet.hpp>\n")
     endif()
   endforeach()

@@ -1,14 +1,14 @@
 #pragma once
 /// @file lpuppet.hpp
 /// Umbrella header: the whole toolkit, stage by stage. It is also the root of
-/// the generated single header (tools/amalgamate).
+/// the generated single header (tools/amalgamate). The generator of test
+/// characters has its own: synth.hpp.
 
 #include "version.hpp"
 
 // core: dual numbers, images, geometry, errors, threads
 #include "core/dual.hpp"
 #include "core/error.hpp"
-#include "core/filter.hpp"
 #include "core/geometry.hpp"
 #include "core/image.hpp"
 #include "core/nearest_pixel.hpp"
@@ -36,6 +36,7 @@
 
 // energy: the terms of the dense registration (docs/method.md §3)
 #include "energy/arap.hpp"
+#include "energy/blur.hpp"
 #include "energy/chained_cost.hpp"
 #include "energy/color.hpp"
 #include "energy/correspondence.hpp"
@@ -79,7 +80,5 @@
 #include "io/video_frames.hpp"
 #include "io/video_writer.hpp"
 
-// synth: the generated characters (demo, tests, benchmarks)
-#include "synth/characters.hpp"
-#include "synth/ground_truth.hpp"
-#include "synth/posing.hpp"
+// The generator of cartoon characters (synth/) is not part of the library's
+// umbrella: lpuppet/synth.hpp.

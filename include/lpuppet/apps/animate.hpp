@@ -10,6 +10,9 @@
 /// straight chord of its own translation: hinges hold along the in-betweens.
 /// Where the keys themselves leave a gap at a joint (a fit is not exact), the
 /// gap is interpolated too, so the keys come back unchanged.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
@@ -36,6 +39,7 @@ enum class Easing {
 };
 
 /// "linear", "ease-in", "ease-out", "ease-in-out".
+template <class Deferred = void>
 inline const char* to_string(Easing e) {
   switch (e) {
     case Easing::linear: return "linear";
@@ -47,6 +51,7 @@ inline const char* to_string(Easing e) {
 }
 
 /// The easing named `name` (as to_string prints it). Throws lpuppet::Error("", problem).
+template <class Deferred = void>
 inline Easing parse_easing(const std::string& name) {
   for (Easing e : {Easing::linear, Easing::ease_in, Easing::ease_out, Easing::ease_in_out})
     if (name == to_string(e)) return e;
@@ -54,6 +59,7 @@ inline Easing parse_easing(const std::string& name) {
 }
 
 /// The eased parameter: ease(e, 0) = 0, ease(e, 1) = 1, increasing in between.
+template <class Deferred = void>
 inline double ease(Easing e, double u) {
   u = std::clamp(u, 0.0, 1.0);
   switch (e) {
@@ -71,9 +77,11 @@ enum class Curve {
   smooth   ///< a Catmull–Rom spline through the keys (the end keys repeated), no corner at a key
 };
 
+template <class Deferred = void>
 inline const char* to_string(Curve c) { return c == Curve::linear ? "linear" : "smooth"; }
 
 /// The curve named `name` ("linear" or "smooth"). Throws lpuppet::Error("", problem).
+template <class Deferred = void>
 inline Curve parse_curve(const std::string& name) {
   if (name == "linear") return Curve::linear;
   if (name == "smooth") return Curve::smooth;
@@ -136,6 +144,7 @@ struct JointAnchors {
 };
 
 /// Per layer (index = layer), its joint anchors; layers without a parent or joints have none.
+template <class Deferred = void>
 inline std::vector<JointAnchors> joint_anchors(const Puppet& puppet) {
   std::vector<JointAnchors> out(puppet.layers.size());
   for (int l = 0; l < puppet.layer_count(); ++l) {
@@ -151,6 +160,7 @@ inline std::vector<JointAnchors> joint_anchors(const Puppet& puppet) {
 }
 
 /// Mean over a layer's joints of P_parent(Θ, j) − P_child(Θ, j) (no global scale): the shift that closes them.
+template <class Deferred = void>
 inline Vec2d joint_offset(const Puppet& puppet, const Pose& pose, const JointAnchors& a) {
   Vec2d sum = Vec2d::Zero();
   if (a.points.empty()) return sum;
@@ -165,6 +175,7 @@ inline Vec2d joint_offset(const Puppet& puppet, const Pose& pose, const JointAnc
 }
 
 /// Adds d to every handle's translation of a layer (a common motion of the whole layer).
+template <class Deferred = void>
 inline void shift_layer(Eigen::VectorXd& params, const Vec2d& d) {
   for (Eigen::Index k = 0; k + 2 < params.size(); k += 3) {
     params[k + 1] += d.x();
@@ -173,6 +184,7 @@ inline void shift_layer(Eigen::VectorXd& params, const Vec2d& d) {
 }
 
 /// Throws Error("", problem) unless every pose fits the puppet with finite values and a positive scale.
+template <class Deferred = void>
 inline void check_poses(const Puppet& puppet, const std::vector<Pose>& poses, const char* what) {
   for (std::size_t k = 0; k < poses.size(); ++k) {
     const Pose& p = poses[k];
@@ -286,6 +298,7 @@ class KeyTrack {
 /// @param keys    ≥ 1 poses that fit the puppet
 /// @param time    in [0, #keys − 1] (clamped); at a whole number the key itself, exactly
 /// Throws lpuppet::Error for bad keys or options.
+template <class Deferred = void>
 inline Pose interpolate_keys(const Puppet& puppet, const std::vector<Pose>& keys, double time,
                              const InbetweenOptions& options = {}) {
   return detail::KeyTrack(puppet, keys, options).at(time);
@@ -299,6 +312,7 @@ inline Pose interpolate_keys(const Puppet& puppet, const std::vector<Pose>& keys
 /// @param timing  empty (every key: no hold, linear, options.inbetweens) or one per key
 /// @return        #keys + Σ in-betweens frames (a hold is a repeat count, not extra frames)
 /// Throws lpuppet::Error for bad keys, timing or options.
+template <class Deferred = void>
 inline std::vector<AnimationFrame> inbetween_frames(const Puppet& puppet, const std::vector<Pose>& keys,
                                                     const std::vector<KeyTiming>& timing = {},
                                                     const InbetweenOptions& options = {}) {
@@ -376,6 +390,7 @@ class JointGaps {
 };
 
 /// JointGaps for one pose.
+template <class Deferred = void>
 inline std::vector<double> joint_gaps(const Puppet& puppet, const Pose& pose) { return JointGaps(puppet)(pose); }
 
 }  // namespace lpuppet

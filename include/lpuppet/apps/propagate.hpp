@@ -26,6 +26,9 @@
 /// - labelled with a layer nearer than L: untouched (it hides L).
 /// The new shape moves with L's mesh, which covers the old shape plus a
 /// margin (docs/method.md §2); new pixels beyond the mesh do not show.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <algorithm>
 #include <array>
@@ -320,6 +323,7 @@ class EditPropagator {
 
 /// One frame with the edits carried into it (EditPropagator for one frame;
 /// for many frames make the EditPropagator once).
+template <class Deferred = void>
 inline PropagatedFrame propagate_edits(const Puppet& puppet, const std::vector<LayerEdit>& edits, const Pose& pose,
                                        const LabelImage& labels, const ImageF& rgb, const Mask* alpha,
                                        const PropagateOptions& options = {}) {

@@ -12,6 +12,9 @@
 /// follow its parent with the source's own gap there (scaled): puppets of
 /// other proportions stay joined, and the identity map gives the source poses
 /// back unchanged.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
@@ -47,6 +50,7 @@ struct RetargetMap {
 
 /// Throws lpuppet::Error("", problem) unless every pair names existing layers
 /// and handles, no target handle is driven twice, and some handle is mapped.
+template <class Deferred = void>
 inline void check_retarget_map(const RetargetMap& map, const Puppet& source, const Puppet& target) {
   if (map.pairs.empty()) throw Error("", "the map pairs no handles");
   std::vector<std::vector<int>> driven(target.layers.size());
@@ -72,6 +76,7 @@ inline void check_retarget_map(const RetargetMap& map, const Puppet& source, con
 
 /// Pairs the handles of two mapped layers in their puppet.json order (as many
 /// as the smaller layer has), skipping target handles the map already drives.
+template <class Deferred = void>
 inline void map_layer_handles(RetargetMap& map, const Puppet& source, int source_layer, const Puppet& target,
                               int target_layer) {
   const int n = std::min(source.layers[source_layer].handle_count(), target.layers[target_layer].handle_count());
@@ -84,6 +89,7 @@ inline void map_layer_handles(RetargetMap& map, const Puppet& source, int source
 
 /// The map of layers of the same name, their handles in order (what to use
 /// when the two puppets were built alike). Throws lpuppet::Error if no name is shared.
+template <class Deferred = void>
 inline RetargetMap map_layers_by_name(const Puppet& source, const Puppet& target) {
   RetargetMap map;
   for (int t = 0; t < target.layer_count(); ++t) {
@@ -96,6 +102,7 @@ inline RetargetMap map_layers_by_name(const Puppet& source, const Puppet& target
 
 /// The size of a puppet: the diagonal of the bounding box of the opaque
 /// pixels of all its layers (0 if it has none).
+template <class Deferred = void>
 inline double puppet_size(const Puppet& puppet) {
   int x0 = std::numeric_limits<int>::max(), y0 = x0, x1 = -1, y1 = -1;
   for (const Layer& l : puppet.layers)
@@ -237,6 +244,7 @@ class Retargeter {
 /// @param poses         poses of the source
 /// @return              one pose of the target per source pose
 /// Throws lpuppet::Error for a bad map, pose or option.
+template <class Deferred = void>
 inline std::vector<Pose> retarget_poses(const Puppet& source, const Puppet& target, const RetargetMap& map,
                                         const std::vector<Pose>& poses, const RetargetOptions& options = {}) {
   detail::check_poses(source, poses, "source pose");
@@ -248,6 +256,7 @@ inline std::vector<Pose> retarget_poses(const Puppet& source, const Puppet& targ
 }
 
 /// One source pose carried to the target (retarget_poses for one pose).
+template <class Deferred = void>
 inline Pose retarget_pose(const Puppet& source, const Puppet& target, const RetargetMap& map, const Pose& pose,
                           const RetargetOptions& options = {}) {
   return retarget_poses(source, target, map, {pose}, options).front();

@@ -16,7 +16,7 @@
 #include <memory>
 #include <vector>
 
-#include "../core/filter.hpp"
+#include "blur.hpp"
 #include "../core/image.hpp"
 #include "../model/puppet.hpp"
 #include "../render/rasterize.hpp"

@@ -13,6 +13,9 @@
 /// character and vanishes once the puppet covers it. The pairs are made
 /// again from each iteration's fit (capture_pose), and are plain squares:
 /// bare pixels 20–40 px away must pull hardest, not least.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <algorithm>
 #include <cstdint>
 #include <vector>
@@ -42,6 +45,7 @@ struct BarePixelOptions {
 
 /// Whether E_bare can pull any layer of the puppet: with
 /// bendable_layers_only, only a puppet with a layer of several handles.
+template <class Deferred = void>
 inline bool bare_pixels_can_pull(const Puppet& puppet, const BarePixelOptions& options = {}) {
   if (!options.bendable_layers_only) return true;
   for (const Layer& l : puppet.layers)
@@ -61,6 +65,7 @@ inline bool bare_pixels_can_pull(const Puppet& puppet, const BarePixelOptions& o
 /// @param judged    optional, W by H: only its non-zero pixels may be bare
 ///                  (detail::capture::judged_pixels leaves out parts the
 ///                  reference drawing hid behind a nearer layer)
+template <class Deferred = void>
 inline std::vector<Correspondence> bare_pixel_pairs(const Puppet& puppet, const Rendering& rendered, const Mask& mask,
                                                     const BarePixelOptions& options = {},
                                                     const Mask* judged = nullptr) {

@@ -6,6 +6,9 @@
 /// - layered rigid (after GOTT, Zhu et al. 2016): every layer one handle.
 /// Fitted with the same CaptureOptions, E_bare included: it pulls the
 /// single layer (bendable) and leaves layered rigid's layers alone.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -29,6 +32,7 @@ struct ModelPuppet {
 };
 
 /// The puppet itself as a model (the identity map).
+template <class Deferred = void>
 inline ModelPuppet layered_model(const Puppet& puppet) {
   ModelPuppet m{puppet, {}};
   for (int l = 0; l < puppet.layer_count(); ++l) m.layer_of.push_back(l);
@@ -42,6 +46,7 @@ inline ModelPuppet layered_model(const Puppet& puppet) {
 /// cell centre.
 /// @param puppet  a built puppet (its layers give the composite)
 /// @param grid    cells along the longer side (≥ 1); 3 is coarse, 6 fine
+template <class Deferred = void>
 inline ModelPuppet single_layer_model(const Puppet& puppet, int grid, const BuildOptions& build = {}) {
   if (grid < 1) throw Error("--grid", "the grid needs at least one cell");
   const Rendering ref = composite_reference(puppet);
@@ -82,6 +87,7 @@ inline ModelPuppet single_layer_model(const Puppet& puppet, int grid, const Buil
 
 /// Layered rigid baseline: the puppet's layers, depths and joints, each with
 /// one handle (the handle nearest its opaque centroid), so that it moves rigidly.
+template <class Deferred = void>
 inline ModelPuppet layered_rigid_model(const Puppet& puppet, const BuildOptions& build = {}) {
   ModelPuppet m = layered_model(puppet);
   for (Layer& l : m.puppet.layers) {
@@ -98,6 +104,7 @@ inline ModelPuppet layered_rigid_model(const Puppet& puppet, const BuildOptions&
 }
 
 /// Where a reference point of puppet layer `layer` lands under a model's fitted pose.
+template <class Deferred = void>
 inline Vec2d model_point(const ModelPuppet& model, const Pose& pose, int layer, const Vec2d& at) {
   const int m = model.layer_of.at(static_cast<std::size_t>(layer));
   const Layer& ml = model.puppet.layers[static_cast<std::size_t>(m)];
@@ -113,6 +120,7 @@ inline Vec2d model_point(const ModelPuppet& model, const Pose& pose, int layer, 
 /// @param labels          W by H model labels (−1 background)
 /// @param correspondence  W by H by 2 reference points (CaptureResult::correspondence)
 /// @param puppet_reference composite_reference(puppet) of the original puppet
+template <class Deferred = void>
 inline LabelImage puppet_labels(const ModelPuppet& model, const LabelImage& labels, const ImageF& correspondence,
                                 const Rendering& puppet_reference) {
   const bool same = model.puppet.layer_count() == static_cast<int>(model.layer_of.size());

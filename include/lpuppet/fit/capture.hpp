@@ -11,6 +11,9 @@
 /// until no vertex moves more than 0.05 px or 12 iterations. The puppet is
 /// read, never changed: texture completion (§2.5) is a separate, explicit step
 /// (texture_completion.hpp).
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <algorithm>
 #include <chrono>
@@ -249,6 +252,7 @@ void for_each_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b, 
 /// Largest distance a posed vertex (global scale applied) moved between two
 /// poses. With `visible_in`, only vertices whose pixel at pose b is labelled
 /// with their own layer count (no such vertex: 0).
+template <class Deferred = void>
 inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b,
                                 const LabelImage* visible_in = nullptr) {
   double m = 0;
@@ -259,6 +263,7 @@ inline double max_vertex_motion(const Puppet& puppet, const Pose& a, const Pose&
 /// The mean distance the posed vertices moved between two poses, over the
 /// vertices max_vertex_motion counts (all, or those visible in `visible_in`);
 /// 0 where none counts.
+template <class Deferred = void>
 inline double mean_vertex_motion(const Puppet& puppet, const Pose& a, const Pose& b,
                                  const LabelImage* visible_in = nullptr) {
   double sum = 0;
@@ -280,6 +285,7 @@ inline double mean_vertex_motion(const Puppet& puppet, const Pose& a, const Pose
 /// @param fitted     the puppet rendered at that pose, target size
 /// @param reference  composite_reference(puppet)
 /// @param mask       W×H character mask of the target
+template <class Deferred = void>
 inline Mask judged_pixels(const Puppet& puppet, const std::vector<Eigen::MatrixX2d>& posed, const Rendering& fitted,
                           const Rendering& reference, const Mask& mask) {
   const int W = mask.width, H = mask.height;
@@ -301,6 +307,7 @@ inline Mask judged_pixels(const Puppet& puppet, const std::vector<Eigen::MatrixX
 
 /// IoU of two masks (>= 128). With `judged` (judged_pixels), the pixels of b
 /// that a leaves bare count only where judged is non-zero.
+template <class Deferred = void>
 inline double mask_iou(const Mask& a, const Mask& b, const Mask* judged = nullptr) {
   long inter = 0, uni = 0;
   for (std::size_t i = 0; i < a.data.size() && i < b.data.size(); ++i) {
@@ -316,6 +323,7 @@ inline double mask_iou(const Mask& a, const Mask& b, const Mask* judged = nullpt
 /// map interpolated bilinearly where the four pixels around `pos` show the
 /// same layer, else the nearest pixel's (NaN where no layer is). On
 /// composite_reference the map is the identity, and this returns `pos`.
+template <class Deferred = void>
 inline Vec2d reference_point_at(const Rendering& source, const Vec2d& pos, int* layer) {
   const double nan = std::numeric_limits<double>::quiet_NaN();
   const int x = static_cast<int>(std::lround(pos.x())), y = static_cast<int>(std::lround(pos.y()));
@@ -337,6 +345,7 @@ inline Vec2d reference_point_at(const Rendering& source, const Vec2d& pos, int* 
 /// source image (the puppet rendered at some pose) becomes the reference
 /// point under it on the layer it shows (the rendering's inverse map), with
 /// the weight ω of its match.
+template <class Deferred = void>
 inline std::vector<Correspondence> to_correspondences(const ImageMatch& m, const Rendering& source,
                                                       double min_confidence) {
   std::vector<Correspondence> out;
@@ -357,6 +366,7 @@ inline std::vector<Correspondence> to_correspondences(const ImageMatch& m, const
 /// The energy terms of docs/method.md §3 at a pose.
 /// @param layer_targets  per layer the target of its colour term (null or empty: `target`)
 /// @param bare_pairs     E_bare's pairs (bare_pixel_pairs; empty: E_bare = 0)
+template <class Deferred = void>
 inline EnergyTerms energy_terms(const Puppet& puppet, const Pose& pose, const ColorTarget& target,
                                 const std::vector<Correspondence>& corrs,
                                 const std::vector<const ColorTarget*>& layer_targets = {},
@@ -384,6 +394,7 @@ inline EnergyTerms energy_terms(const Puppet& puppet, const Pose& pose, const Co
 /// Per target pixel labelled l, its reference point on layer l (P⁻¹ through
 /// the posed mesh of l, which covers the layer's transparent margin too).
 /// @return W by H by 2, NaN where the labelled layer's mesh does not reach
+template <class Deferred = void>
 inline ImageF labelled_correspondence(const Puppet& puppet, const Pose& pose, const LabelImage& labels) {
   const int W = labels.width, H = labels.height;
   ImageF out(W, H, 2, std::numeric_limits<float>::quiet_NaN());
@@ -399,6 +410,7 @@ inline ImageF labelled_correspondence(const Puppet& puppet, const Pose& pose, co
 
 namespace detail {
 namespace capture {
+template <class Deferred = void>
 inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
                                   const CaptureOptions& options, const CaptureCallback& progress,
                                   int first_iteration = 1, const std::vector<Correspondence>* first_matches = nullptr);
@@ -426,6 +438,7 @@ inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const
 ///                  iteration of the first fit, instead of matching (for
 ///                  instance the cycle-consistent matches of a job,
 ///                  cycle_matches.hpp); retries and restarts match afresh
+template <class Deferred = void>
 inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
                                   const CaptureOptions& options = {}, const CaptureCallback& progress = {},
                                   const std::vector<Correspondence>* first_matches = nullptr) {
@@ -482,6 +495,7 @@ inline CaptureResult capture_pose(const Puppet& puppet, const Pose& start, const
 
 namespace detail {
 namespace capture {
+template <class Deferred>
 inline CaptureResult capture_once(const Puppet& puppet, const Pose& start, const TargetFrame& frame,
                                   const CaptureOptions& options, const CaptureCallback& progress,
                                   int first_iteration, const std::vector<Correspondence>* first_matches) {

@@ -6,6 +6,9 @@
 /// low-rank A Aᵀ (match/cycle_consistency.hpp), and the improved ω of each
 /// (reference, frame) pair turned into the sparse correspondences of that
 /// frame's first iteration.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <algorithm>
 #include <chrono>
@@ -60,6 +63,7 @@ struct CycleMatches {
 /// the frames; each pair (a, b) with a < b.
 /// @param distances  (n+1) by (n+1) image distances (for the neighbours)
 /// @param tree_parent  per frame its parent frame (−1 the reference)
+template <class Deferred = void>
 inline std::vector<std::pair<int, int>> cycle_pairs(const Eigen::MatrixXd& distances, const std::vector<int>& tree_parent,
                                                     const CycleMatchOptions& o) {
   const int n = static_cast<int>(tree_parent.size());
@@ -101,6 +105,7 @@ inline std::vector<std::pair<int, int>> cycle_pairs(const Eigen::MatrixXd& dista
 /// @param matching   the sparse step's options (CaptureOptions::matching)
 /// @param min_confidence  correspondences below this confidence are dropped (CaptureOptions::min_match_confidence)
 /// @param threads    for the pairwise matches (the result does not depend on it)
+template <class Deferred = void>
 inline CycleMatches cycle_consistent_first_matches(const Puppet& puppet, const std::function<TargetFrame(int)>& load,
                                                    int frames, const Eigen::MatrixXd& distances,
                                                    const std::vector<int>& tree_parent, const ImageMatchOptions& matching,

@@ -6,6 +6,9 @@
 /// layer by layer in tree order, each parent held fixed for its children's
 /// joints, the global scale solved with the root and held for the children,
 /// coarse to fine over blurred copies of the target so that the basin is wide.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <algorithm>
 #include <chrono>
@@ -28,6 +31,7 @@ namespace lpuppet {
 
 /// Turns a layer's skinned shape by φ about the point c (unscaled coordinates):
 /// θ_i += φ, t_i = R(φ)(h_i + t_i − c) + c − h_i.
+template <class Deferred = void>
 inline void turn_layer(const Layer& layer, double phi, const Vec2d& c, double* params) {
   for (int i = 0; i < layer.handle_count(); ++i) {
     const Vec2d h = layer.handles[i];
@@ -40,6 +44,7 @@ inline void turn_layer(const Layer& layer, double phi, const Vec2d& c, double* p
 
 /// The pivot of a layer's rotation search: its first joint where the layer
 /// puts it now, or (the root, or no joint) the posed centroid of its opaque pixels.
+template <class Deferred = void>
 inline Vec2d layer_pivot(const Layer& layer, const MeshLocator& locator, const double* params) {
   if (!layer.joints.empty()) return skin_point<double>(layer, params, locator.locate(layer.joints[0].at));
   return skin_point<double>(layer, params, locator.locate(mask_centroid(layer.alpha, Vec2d::Zero(), 2)));
@@ -47,6 +52,7 @@ inline Vec2d layer_pivot(const Layer& layer, const MeshLocator& locator, const d
 
 /// The local rotation of a skinned layer at a reference point: the rotation
 /// part of the deformation gradient of the face holding it (θ for one handle).
+template <class Deferred = void>
 inline double layer_rotation_at(const Layer& layer, const double* params, const MeshPoint& mp) {
   if (layer.handle_count() == 1 || mp.face < 0) return params[0];
   Vec2d rest[3], posed[3];
@@ -67,6 +73,7 @@ inline double layer_rotation_at(const Layer& layer, const double* params, const 
 /// the change of the parent's local rotation at their joint and moves it so
 /// that its joint lands where the parent now puts the joint. Without it a
 /// limb whose parent turned by 90° starts far from its joint.
+template <class Deferred = void>
 inline void carry_child(const Layer& parent, const MeshLocator& parent_locator, const double* parent_before,
                         const double* parent_after, const Layer& child, const MeshLocator& child_locator,
                         double* child_params) {
@@ -96,6 +103,7 @@ inline void carry_child(const Layer& parent, const MeshLocator& parent_locator, 
 /// @param min_support   pairs the mode needs (and a tenth of all pairs)
 /// @param max_per_layer at most this many matches of a layer (every n-th)
 /// @return the scale, or 0 when the matches tell none
+template <class Deferred = void>
 inline double scale_from_matches(const std::vector<Correspondence>& corrs, double min_distance = 20.0,
                                  double window = 0.03, int min_support = 30, int max_per_layer = 60) {
   std::vector<std::vector<const Correspondence*>> by_layer;
@@ -125,6 +133,7 @@ inline double scale_from_matches(const std::vector<Correspondence>& corrs, doubl
 }
 
 /// τ_corrs E_corrs of one layer under a Cauchy loss of scale delta px (the rotation search's score).
+template <class Deferred = void>
 inline double correspondence_cost(const Puppet& puppet, int l, const MeshLocator& locator, const double* params,
                                   double scale, const std::vector<Correspondence>& corrs, double tau, double delta) {
   double sum = 0;
@@ -144,6 +153,7 @@ inline double correspondence_cost(const Puppet& puppet, int l, const MeshLocator
 /// in `without`, shows there in the target's colour (mean squared difference
 /// per channel at most `tolerance`, colours in [0, 1]); −1 where no layer
 /// covers the pixel or the one that does shows another colour.
+template <class Deferred = void>
 inline LabelImage explaining_layers(const Puppet& puppet, const Pose& pose, const std::vector<int>& without,
                                     const ColorTarget& target, double tolerance = 0.01) {
   const int W = target.width(), H = target.height();
@@ -166,6 +176,7 @@ inline LabelImage explaining_layers(const Puppet& puppet, const Pose& pose, cons
 
 /// Character pixels of the target that the puppet at `pose`, without the
 /// layers in `without`, does not show in their colour (explaining_layers).
+template <class Deferred = void>
 inline Mask unexplained_pixels(const Puppet& puppet, const Pose& pose, const std::vector<int>& without,
                                const ColorTarget& target, double tolerance = 0.01) {
   const LabelImage shown = explaining_layers(puppet, pose, without, target, tolerance);
@@ -178,6 +189,7 @@ inline Mask unexplained_pixels(const Puppet& puppet, const Pose& pose, const std
 /// τ times the mean, over a layer's colour points, of (1 − E_pixel) for the
 /// points that land on an unexplained pixel (unexplained_pixels): how much of
 /// what nobody else shows this placement of the layer shows.
+template <class Deferred = void>
 inline double coverage_reward(const Puppet& puppet, const LayerColorPoints& cp, const double* params, double scale,
                               const ColorTarget& target, int level, const Mask& unexplained, double tau) {
   if (cp.points.empty()) return 0.0;
@@ -325,6 +337,7 @@ struct DenseRegistrationReport {
 ///                       (docs/method.md §6.6; null entries or an empty vector: `target`)
 /// @param corrs          sparse correspondences (may be empty)
 /// @return the registered pose
+template <class Deferred = void>
 inline Pose register_dense(const Puppet& puppet, const Pose& start, const ColorTarget& target,
                            const std::vector<Correspondence>& corrs, const DenseRegistrationOptions& options = {},
                            const std::vector<const ColorTarget*>& layer_targets = {},

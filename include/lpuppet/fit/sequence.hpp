@@ -12,6 +12,9 @@
 ///   → the puppet's texture completed by every frame, merged breadth first.
 /// Every result is the same at any thread count: what a frame depends on is
 /// fixed by the tree, and so is the merge order.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <algorithm>
 #include <atomic>
@@ -173,6 +176,7 @@ struct SequenceResult {
 /// @param rgb   W by H by 3
 /// @param mask  W by H (character where >= 128)
 /// @return size·size·4 values, row-major, channels r, g, b, mask
+template <class Deferred = void>
 inline Eigen::VectorXf order_thumbnail(const ImageF& rgb, const Mask& mask, int size) {
   Eigen::VectorXf out = Eigen::VectorXf::Zero(static_cast<Eigen::Index>(size) * size * 4);
   int x0 = mask.width, y0 = mask.height, x1 = -1, y1 = -1;
@@ -207,6 +211,7 @@ inline Eigen::VectorXf order_thumbnail(const ImageF& rgb, const Mask& mask, int 
 /// algorithm; ties go to the smaller index, so the tree is unique).
 /// @param distances  n by n, symmetric, finite, non-negative
 /// @return per node its parent, −1 for node 0
+template <class Deferred = void>
 inline std::vector<int> minimum_spanning_tree(const Eigen::MatrixXd& distances) {
   const int n = static_cast<int>(distances.rows());
   if (distances.cols() != n) throw Error("minimum_spanning_tree", "the distance matrix is not square");
@@ -230,6 +235,7 @@ inline std::vector<int> minimum_spanning_tree(const Eigen::MatrixXd& distances) 
 
 /// L2 distances between thumbnails (order_thumbnail, equal sizes).
 /// @return #thumbnails by #thumbnails, symmetric
+template <class Deferred = void>
 inline Eigen::MatrixXd thumbnail_distances(const std::vector<Eigen::VectorXf>& thumbnails) {
   const Eigen::Index n = static_cast<Eigen::Index>(thumbnails.size());
   Eigen::MatrixXd d = Eigen::MatrixXd::Zero(n, n);
@@ -244,6 +250,7 @@ inline Eigen::MatrixXd thumbnail_distances(const std::vector<Eigen::VectorXf>& t
 /// @param distances  (n+1) by (n+1) image distances, node 0 the reference, then the frames
 /// @param order      tree: their minimum spanning tree; given: a chain
 /// @return per frame (n of them) its parent frame, −1 the reference
+template <class Deferred = void>
 inline std::vector<int> fitting_tree(const Eigen::MatrixXd& distances, FittingOrder order) {
   const int n = static_cast<int>(distances.rows()) - 1;
   std::vector<int> parent(static_cast<std::size_t>(std::max(0, n)), -1);
@@ -259,6 +266,7 @@ inline std::vector<int> fitting_tree(const Eigen::MatrixXd& distances, FittingOr
 
 /// The frames in breadth-first order of a tree given by parents (−1: a child
 /// of the root), ties by index.
+template <class Deferred = void>
 inline std::vector<int> breadth_first_order(const std::vector<int>& parent) {
   const int n = static_cast<int>(parent.size());
   std::vector<int> depth(static_cast<std::size_t>(n), -1), order;
@@ -288,6 +296,7 @@ inline std::vector<int> breadth_first_order(const std::vector<int>& parent) {
 /// Throws lpuppet::Error for bad options, an input whose optional vectors are
 /// not one per frame, a pose that does not fit the puppet, and whatever
 /// reading a frame throws (every frame is read before the first is fitted).
+template <class Deferred = void>
 inline SequenceResult fit_sequence(const Puppet& puppet, const SequenceInput& input, const SequenceOptions& options = {},
                                    const SequenceCallbacks& callbacks = {}, const FrameFitter& fitter = {}) {
   using clock = std::chrono::steady_clock;

@@ -5,6 +5,9 @@
 /// 12/255 per channel of it that is connected to the image border is
 /// background, so that white eyes and buttons inside outlines stay character),
 /// or from a mask image given with the frame.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <array>
 #include <cmath>
 #include <cstdint>
@@ -28,6 +31,7 @@ struct TargetFrame {
 };
 
 /// The number of character pixels (mask >= 128).
+template <class Deferred = void>
 inline long character_pixel_count(const Mask& mask) {
   long n = 0;
   for (std::uint8_t v : mask.data) n += v >= 128;
@@ -40,6 +44,7 @@ inline long character_pixel_count(const Mask& mask) {
 /// is character (255).
 /// @param rgb         W by H by 3
 /// @param background  the background colour, [0, 1] per channel
+template <class Deferred = void>
 inline Mask mask_from_background(const ImageF& rgb, const std::array<float, 3>& background,
                                  double tolerance = 12.0 / 255.0) {
   const int W = rgb.width, H = rgb.height;
@@ -75,6 +80,7 @@ inline Mask mask_from_background(const ImageF& rgb, const std::array<float, 3>& 
 
 /// Checks a frame before it is fitted: sizes agree, and it shows a character.
 /// @param file  named in the error
+template <class Deferred = void>
 inline void check_target_frame(const TargetFrame& f, const std::string& file) {
   if (f.rgb.empty() || f.rgb.channels != 3) throw Error(file, "the frame has no RGB pixels");
   if (f.rgb.width < kMinFrameSide || f.rgb.height < kMinFrameSide)

@@ -4,6 +4,9 @@
 /// puppet does not cover, labelled l, whose reference point P⁻¹(Θ, p) on layer
 /// l has never been seen, give layer l their colour. P⁻¹ reaches them through
 /// the layer's transparent margin (docs/method.md §2). The puppet grows as frames are fitted.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <vector>
 
 #include "../model/lbs.hpp"
@@ -29,6 +32,7 @@ struct CompletedTexel {
 /// @param puppet  the puppet that was fitted
 /// @param fit     capture_pose's result for `frame`
 /// @return the texels, layer by layer in scan order of the frame
+template <class Deferred = void>
 inline std::vector<CompletedTexel> texture_completion(const Puppet& puppet, const CaptureResult& fit,
                                                       const TargetFrame& frame) {
   const int W = frame.width(), H = frame.height();
@@ -59,6 +63,7 @@ inline std::vector<CompletedTexel> texture_completion(const Puppet& puppet, cons
 /// Writes completed texels into the puppet's texture and marks them textured,
 /// skipping those already textured (an earlier completion wins).
 /// @return per layer, the number of reference pixels written
+template <class Deferred = void>
 inline std::vector<long> apply_texture_completion(Puppet& puppet, const std::vector<CompletedTexel>& texels) {
   std::vector<long> added(puppet.layers.size(), 0);
   for (const CompletedTexel& t : texels) {
@@ -81,6 +86,7 @@ inline std::vector<long> apply_texture_completion(Puppet& puppet, const std::vec
 /// @param puppet  the puppet that was fitted (changed in place)
 /// @param fit     capture_pose's result for `frame`
 /// @return per layer, the number of reference pixels completed
+template <class Deferred = void>
 inline std::vector<long> complete_texture(Puppet& puppet, const CaptureResult& fit, const TargetFrame& frame) {
   return apply_texture_completion(puppet, texture_completion(puppet, fit, frame));
 }

@@ -38,6 +38,9 @@
 /// Determinism: the result depends on the inputs and the seed only. Parallel
 /// passes cut the rows into a fixed number of chunks (independent of the
 /// thread count) and sum their partial results in order.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <Eigen/Sparse>
 #include <algorithm>
@@ -108,8 +111,10 @@ using Row = std::vector<std::pair<int, double>>;
 using Rows = std::vector<Row>;
 
 /// Uniform in (0, 1] from one draw (the same on every platform).
+template <class Deferred = void>
 inline double unit_draw(std::mt19937_64& rng) { return static_cast<double>((rng() >> 11) + 1) * 0x1.0p-53; }
 
+template <class Deferred = void>
 inline Rows to_rows(const Eigen::MatrixXd& A) {
   Rows rows(static_cast<std::size_t>(A.rows()));
   for (Eigen::Index i = 0; i < A.rows(); ++i)
@@ -118,6 +123,7 @@ inline Rows to_rows(const Eigen::MatrixXd& A) {
   return rows;
 }
 
+template <class Deferred = void>
 inline Eigen::MatrixXd to_dense(const Rows& rows, Eigen::Index r) {
   Eigen::MatrixXd A = Eigen::MatrixXd::Zero(static_cast<Eigen::Index>(rows.size()), r);
   for (std::size_t i = 0; i < rows.size(); ++i)
@@ -126,6 +132,7 @@ inline Eigen::MatrixXd to_dense(const Rows& rows, Eigen::Index r) {
 }
 
 /// Dot product of two sparse rows.
+template <class Deferred = void>
 inline double dot(const Row& a, const Row& b) {
   double s = 0;
   std::size_t i = 0, j = 0;
@@ -138,6 +145,7 @@ inline double dot(const Row& a, const Row& b) {
 }
 
 /// Throws unless Ω is square, finite, non-negative and symmetric (to 1e-10 of its largest entry).
+template <class Deferred = void>
 inline void check_symmetric_nonnegative(const Eigen::SparseMatrix<double>& Omega) {
   const char* where = "symmetric_nmf";
   if (Omega.rows() != Omega.cols())
@@ -195,6 +203,7 @@ struct Unit {
   int block;
   Eigen::Index begin, end;
 };
+template <class Deferred = void>
 inline std::vector<Unit> units_of(const Blocks& blocks) {
   const int B = blocks.count(), sub = std::max(1, 32 / std::max(1, B));
   std::vector<Unit> u;
@@ -206,6 +215,7 @@ inline std::vector<Unit> units_of(const Blocks& blocks) {
 }
 
 /// H = Σ_{J counted with I} G_J, from the total of all G_J when that is shorter.
+template <class Deferred = void>
 inline void counted_gram(const Blocks& blocks, const std::vector<Eigen::MatrixXd>& G, const Eigen::MatrixXd& total, int I,
                          Eigen::MatrixXd& H) {
   const int B = blocks.count();
@@ -223,6 +233,7 @@ inline void counted_gram(const Blocks& blocks, const std::vector<Eigen::MatrixXd
 }
 
 /// Σ over counted (I, J) of ‖A_I A_Jᵀ‖² = Σ_I ⟨G_I, H_I⟩.
+template <class Deferred = void>
 inline double counted_gram_norm(const Blocks& blocks, const std::vector<Eigen::MatrixXd>& G, const Eigen::MatrixXd& total) {
   double s = 0;
   Eigen::MatrixXd H;
@@ -234,6 +245,7 @@ inline double counted_gram_norm(const Blocks& blocks, const std::vector<Eigen::M
 }
 
 /// Per block G_I = A_Iᵀ A_I (r by r), their total, tr(AᵀΩA) and Σ_i ‖A_i‖⁴, of sparse rows.
+template <class Deferred = void>
 inline void gram_and_trace(const Eigen::SparseMatrix<double>& Omega, const Rows& rows, Eigen::Index r, int threads,
                            const Blocks& blocks, std::vector<Eigen::MatrixXd>& G, Eigen::MatrixXd& total, double& trace,
                            double& diag4) {
@@ -283,6 +295,7 @@ inline void gram_and_trace(const Eigen::SparseMatrix<double>& Omega, const Rows&
 
 /// argmin_{x ≥ 0} x⁴/4 + a x²/2 + b x: 0 or the largest real root of
 /// x³ + a x + b (Cardano), whichever is lower (Vandaele et al. 2016, §3).
+template <class Deferred = void>
 inline double quartic_argmin(double a, double b) {
   const double p3 = a / 3.0, q2 = b / 2.0;
   const double disc = q2 * q2 + p3 * p3 * p3;
@@ -308,6 +321,7 @@ inline double quartic_argmin(double a, double b) {
 /// a = H_kk + q − Ω_ii,  b = h_k − x0 H_kk − W_k.
 /// Without the diagonal (fit_diagonal false) the x⁴ term and q − Ω_ii drop:
 /// x = max(0, −b/H_kk). G and total are brought up to date block by block.
+template <class Deferred = void>
 inline void coordinate_sweep(const Eigen::SparseMatrix<double>& Omega, Rows& rows, const Blocks& blocks,
                              std::vector<Eigen::MatrixXd>& G, Eigen::MatrixXd& total, bool fit_diagonal) {
   const Eigen::Index r = total.rows();
@@ -378,11 +392,13 @@ inline void coordinate_sweep(const Eigen::SparseMatrix<double>& Omega, Rows& row
 }
 
 /// Stopping rule shared by both methods.
+template <class Deferred = void>
 inline bool stalled(double e, double previous, int it, double tolerance) {
   return e <= tolerance * tolerance || (it > 0 && previous - e <= tolerance * previous);
 }
 
 /// Coordinate descent from rows (scaled first); the result replaces rows.
+template <class Deferred = void>
 inline void factorize_coordinate(const Eigen::SparseMatrix<double>& Omega, const SymmetricNmfOptions& o, double omega2,
                                  const Blocks& blocks, Rows& rows, SymmetricNmfSummary& s) {
   const Eigen::Index r = o.rank;
@@ -424,6 +440,7 @@ inline void factorize_coordinate(const Eigen::SparseMatrix<double>& Omega, const
 /// The multiplicative update from A (scaled first); the result replaces A.
 /// With blocks, A AᵀA becomes A_I H_I row block by row block; without the
 /// diagonal, less ‖A_i‖² A_i.
+template <class Deferred = void>
 inline void factorize_multiplicative(const Eigen::SparseMatrix<double>& Omega, const SymmetricNmfOptions& o,
                                      double omega2, const Blocks& blocks, Eigen::MatrixXd& A, SymmetricNmfSummary& s) {
   const Eigen::Index n = A.rows(), r = A.cols();
@@ -501,6 +518,7 @@ inline void factorize_multiplicative(const Eigen::SparseMatrix<double>& Omega, c
 /// symmetric_nmf on sparse rows (see there), fitting the counted blocks of Ω
 /// only; `initial` may be null. The entries of Ω outside counted blocks are
 /// dropped.
+template <class Deferred = void>
 inline Rows factorize(const Eigen::SparseMatrix<double>& Omega_in, const SymmetricNmfOptions& options,
                       SymmetricNmfSummary* summary, const Eigen::MatrixXd* initial, const Blocks& blocks) {
   using Clock = std::chrono::steady_clock;
@@ -590,6 +608,7 @@ inline Rows factorize(const Eigen::SparseMatrix<double>& Omega_in, const Symmetr
 ///                 multiplicative update an entry that is 0 stays 0); null:
 ///                 the seeded random start of Kuang, Ding & Park 2012
 /// @return A, n by r, non-negative
+template <class Deferred = void>
 inline Eigen::MatrixXd symmetric_nmf(const Eigen::SparseMatrix<double>& Omega, const SymmetricNmfOptions& options,
                                      SymmetricNmfSummary* summary = nullptr, const Eigen::MatrixXd* initial = nullptr) {
   return detail::cycle::to_dense(
@@ -696,6 +715,7 @@ struct CycleConsistencySummary {
 ///         feature_distance, mutual and rounds_cast; omega from A Aᵀ (0 where
 ///         compatible is −1); corr and confidence recomputed from it as
 ///         voting does (argmax over N(q), ω(q, corr q) / the pair's max ω)
+template <class Deferred = void>
 inline std::vector<MatchResult> cycle_consistent_matches(const std::vector<int>& keypoints_per_image,
                                                          const std::vector<PairMatch>& pairs,
                                                          const CycleConsistencyOptions& options,

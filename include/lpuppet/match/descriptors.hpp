@@ -12,6 +12,9 @@
 ///
 /// then normalised per column to zero mean and unit variance over all images
 /// of an analysis (normalize_jointly).
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
@@ -61,6 +64,7 @@ constexpr int offset_column = shape_context_column + shape_context_size;
 /// @param img        a prepared character image (prepare_character)
 /// @param keypoints  #K keypoints (full-frame positions)
 /// @return #K by 3·color_bins (96), R bins then G then B
+template <class Deferred = void>
 inline Eigen::MatrixXf color_histogram_descriptors(const CharacterImage& img, const std::vector<Keypoint>& keypoints,
                                                    const DescriptorOptions& o = {}) {
   const int nb = std::max(1, o.color_bins), K = static_cast<int>(keypoints.size());
@@ -125,6 +129,7 @@ inline Eigen::MatrixXf color_histogram_descriptors(const CharacterImage& img, co
 /// rotation invariant for every kind of keypoint, with a sampling window of
 /// radius sift_radius·D (OpenCV's window radius is about 5.3 × KeyPoint::size).
 /// @return #K by 128 (OpenCV's scaling: entries 0..255)
+template <class Deferred = void>
 inline Eigen::MatrixXf sift_descriptors(const CharacterImage& img, const std::vector<Keypoint>& keypoints,
                                         const DescriptorOptions& o = {}) {
   const int K = static_cast<int>(keypoints.size());
@@ -183,6 +188,7 @@ inline Eigen::MatrixXf sift_descriptors(const CharacterImage& img, const std::ve
 /// A rotation shifts h circularly (by a fraction of a bin in general, which
 /// the bilinear votes turn into a smooth change) and leaves |X_k| unchanged.
 /// @return #K by rings·A (72), ring-major: column i·A + k is |X_k| of ring i
+template <class Deferred = void>
 inline Eigen::MatrixXf shape_context_descriptors(const CharacterImage& img, const std::vector<Keypoint>& keypoints,
                                                  const DescriptorOptions& o = {}) {
   const double two_pi = 6.283185307179586476925286766559;
@@ -272,6 +278,7 @@ inline Eigen::MatrixXf shape_context_descriptors(const CharacterImage& img, cons
 
 /// Offset of each keypoint from the character's centre of mass, in units of D.
 /// @return #K by 2: ((x − c_x)/D, (y − c_y)/D)
+template <class Deferred = void>
 inline Eigen::MatrixXf offset_descriptors(const CharacterImage& img, const std::vector<Keypoint>& keypoints) {
   Eigen::MatrixXf out(static_cast<Eigen::Index>(keypoints.size()), offset_size);
   for (std::size_t k = 0; k < keypoints.size(); ++k) {
@@ -286,6 +293,7 @@ inline Eigen::MatrixXf offset_descriptors(const CharacterImage& img, const std::
 /// With other than the default bin counts the parts have other sizes; the
 /// order stays colour, SIFT, shape context, offset.
 /// @return #K by 298 (with the default options)
+template <class Deferred = void>
 inline Eigen::MatrixXf describe_keypoints(const CharacterImage& img, const std::vector<Keypoint>& keypoints,
                                           const DescriptorOptions& o = {}) {
   const Eigen::MatrixXf c = color_histogram_descriptors(img, keypoints, o);
@@ -301,6 +309,7 @@ inline Eigen::MatrixXf describe_keypoints(const CharacterImage& img, const std::
 /// @param rgb   W by H by 3, RGB in [0, 1]
 /// @param mask  W by H, the character where >= 128
 /// @param kopt  image preparation (D, background, Canny) as for detection
+template <class Deferred = void>
 inline Eigen::MatrixXf describe_keypoints(const ImageF& rgb, const Mask& mask, const std::vector<Keypoint>& keypoints,
                                           const DescriptorOptions& o = {}, const KeypointOptions& kopt = {}) {
   return describe_keypoints(prepare_character(rgb, mask, kopt), keypoints, o);
@@ -320,6 +329,7 @@ struct DescriptorNormalization {
 
 /// Mean and standard deviation of every column over the rows of all the sets.
 /// @param sets  descriptor matrices with the same column count (#K_i by #columns)
+template <class Deferred = void>
 inline DescriptorNormalization descriptor_statistics(const std::vector<const Eigen::MatrixXf*>& sets) {
   DescriptorNormalization s;
   Eigen::Index cols = -1, rows = 0;
@@ -347,6 +357,7 @@ inline DescriptorNormalization descriptor_statistics(const std::vector<const Eig
 /// jointly (docs/method.md §5: "over all images in the analysis"), in place.
 /// @param sets  #K_i by #columns descriptor matrices
 /// @return the statistics used (to normalise further sets the same way)
+template <class Deferred = void>
 inline DescriptorNormalization normalize_jointly(const std::vector<Eigen::MatrixXf*>& sets) {
   std::vector<const Eigen::MatrixXf*> c(sets.begin(), sets.end());
   const DescriptorNormalization s = descriptor_statistics(c);

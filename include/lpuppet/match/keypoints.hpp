@@ -13,6 +13,9 @@
 /// cartoons are drawn on paper) before any gradient is taken, so the
 /// character's silhouette is an edge whatever its colours; the alpha outline
 /// is added to the Canny edges too.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
@@ -112,6 +115,7 @@ struct CharacterImage {
 };
 
 /// Diagonal of the bounding box of the opaque pixels (0 when there are none).
+template <class Deferred = void>
 inline double bounding_box_diagonal(const Mask& mask) {
   int x0 = std::numeric_limits<int>::max(), y0 = x0, x1 = -1, y1 = -1;
   for (int y = 0; y < mask.height; ++y)
@@ -127,6 +131,7 @@ inline double bounding_box_diagonal(const Mask& mask) {
 namespace detail {
 namespace match {
 
+template <class Deferred = void>
 inline int odd_at_least(double v, int lo) {
   int k = std::max(lo, static_cast<int>(std::lround(v)));
   return k % 2 ? k : k + 1;
@@ -134,6 +139,7 @@ inline int odd_at_least(double v, int lo) {
 
 /// Greedy selection in priority order with a minimum distance r (grid hashed):
 /// returns the accepted indices, stopping once more than `limit` are accepted.
+template <class Deferred = void>
 inline std::vector<int> spread_select(const std::vector<Vec2d>& pts, const std::vector<int>& order, double r, int W,
                                       int H, int limit) {
   std::vector<int> chosen;
@@ -167,6 +173,7 @@ struct Candidate {
   int kind;
 };
 
+template <class Deferred = void>
 inline void harris_candidates(const CharacterImage& img, const KeypointOptions& o, std::vector<Candidate>& out) {
   const double D = img.diagonal;
   cv::Mat smooth, resp;
@@ -192,6 +199,7 @@ inline void harris_candidates(const CharacterImage& img, const KeypointOptions& 
 /// SIFT-style DoG pyramid: octaves of `levels` + 3 Gaussians, each octave
 /// half the resolution of the one before; extrema over 26 neighbours, with
 /// Lowe's edge test. Three DoG levels are kept at a time.
+template <class Deferred = void>
 inline void blob_candidates(const CharacterImage& img, const KeypointOptions& o, std::vector<Candidate>& out) {
   const double D = img.diagonal;
   const int s = std::max(1, o.blob_levels);
@@ -252,6 +260,7 @@ inline void blob_candidates(const CharacterImage& img, const KeypointOptions& o,
   }
 }
 
+template <class Deferred = void>
 inline void edge_candidates(const CharacterImage& img, const KeypointOptions& o, std::vector<Candidate>& out) {
   const double spacing = std::max(1.0, o.edge_spacing * img.diagonal);
   std::vector<Vec2d> pts;
@@ -275,6 +284,7 @@ inline void edge_candidates(const CharacterImage& img, const KeypointOptions& o,
 /// @param rgb   W by H by 3, RGB in [0, 1]
 /// @param mask  W by H, the character where >= 128
 /// Throws lpuppet::Error if the sizes differ or the mask is empty.
+template <class Deferred = void>
 inline CharacterImage prepare_character(const ImageF& rgb, const Mask& mask, const KeypointOptions& o = {}) {
   if (rgb.channels != 3) throw Error("", "keypoints: the image must have 3 channels");
   if (rgb.width != mask.width || rgb.height != mask.height || mask.channels != 1)
@@ -348,6 +358,7 @@ struct OrientationField {
   double sigma = 1;
 };
 
+template <class Deferred = void>
 inline OrientationField orientation_field(const CharacterImage& img, const KeypointOptions& o = {}) {
   OrientationField f;
   cv::Mat smooth, gx, gy;
@@ -372,6 +383,7 @@ inline OrientationField orientation_field(const CharacterImage& img, const Keypo
 /// (window radius 3σ), smoothed twice by [1 1 1]/3, its peak refined by a parabola.
 /// @param pos  crop coordinates
 /// @return radians, atan2(gy, gx) in the image frame (y down), in (−π, π]
+template <class Deferred = void>
 inline double dominant_orientation(const OrientationField& f, const Vec2d& pos, int bins = 36) {
   const double two_pi = 6.283185307179586476925286766559;
   const int R = f.radius, n = 2 * R + 1;
@@ -414,6 +426,7 @@ inline double dominant_orientation(const OrientationField& f, const Vec2d& pos, 
 /// no accepted keypoint lies within a radius r; r is the smallest (at least
 /// min_spacing·D) that keeps the count within max_keypoints (bisection).
 /// Each gets SIFT's dominant orientation. Deterministic.
+template <class Deferred = void>
 inline std::vector<Keypoint> detect_keypoints(const CharacterImage& img, const KeypointOptions& o = {}) {
   using namespace detail::match;
   std::vector<Candidate> cand;
@@ -466,6 +479,7 @@ inline std::vector<Keypoint> detect_keypoints(const CharacterImage& img, const K
 /// @param rgb   W by H by 3, RGB in [0, 1]
 /// @param mask  W by H, the character where >= 128
 /// @return at most options.max_keypoints keypoints on opaque pixels
+template <class Deferred = void>
 inline std::vector<Keypoint> detect_keypoints(const ImageF& rgb, const Mask& mask, const KeypointOptions& o = {}) {
   return detect_keypoints(prepare_character(rgb, mask, o), o);
 }

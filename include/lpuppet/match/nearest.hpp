@@ -30,6 +30,9 @@
 ///
 /// Distances are squared Euclidean distances. Ties are broken arbitrarily
 /// (nanoflann's order): compare distances, not indices.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <Eigen/Eigenvalues>
 #include <Eigen/QR>
@@ -96,6 +99,7 @@ struct Projection {
 /// rows of all sets (an evenly spaced sample of `sample` rows), by subspace
 /// iteration from a fixed start (deterministic).
 /// @param sets  #N_i by D matrices
+template <class Deferred = void>
 inline Projection fit_projection(const std::vector<const Eigen::MatrixXf*>& sets, int dims, int sample = 256,
                                  int iterations = 3) {
   Eigen::Index D = -1, N = 0;
@@ -174,6 +178,7 @@ struct RowsAdaptor {
   bool kdtree_get_bbox(BBOX&) const { return false; }
 };
 
+template <class Deferred = void>
 inline float squared_distance(const float* a, const float* b, Eigen::Index D) {
   return (Eigen::Map<const Eigen::VectorXf>(a, D) - Eigen::Map<const Eigen::VectorXf>(b, D)).squaredNorm();
 }
@@ -264,6 +269,7 @@ struct EmbeddedPoints {
   Eigen::Index size() const { return full.rows(); }
 };
 
+template <class Deferred = void>
 inline EmbeddedPoints embed_points(const Eigen::MatrixXf& X, const Projection& projection) {
   EmbeddedPoints e;
   e.full = X;
@@ -380,6 +386,7 @@ class NearestIndex {
 /// @param data     #N by D
 /// @param queries  #Q by D
 /// @return #Q by k
+template <class Deferred = void>
 inline Neighbors knn_search(const Eigen::MatrixXf& data, const Eigen::MatrixXf& queries, int k,
                             const NearestOptions& options = {}) {
   if (queries.cols() != data.cols()) throw Error("", "nearest: queries of another dimension");
@@ -399,6 +406,7 @@ namespace match {
 
 /// Both sets minus their common mean: the same distances, smaller norms (less
 /// cancellation in ‖a‖² + ‖b‖² − 2 aᵀb).
+template <class Deferred = void>
 inline std::pair<Eigen::MatrixXf, Eigen::MatrixXf> centred(const Eigen::MatrixXf& a, const Eigen::MatrixXf& b) {
   const Eigen::Index n = a.rows() + b.rows();
   Eigen::RowVectorXd mean = Eigen::RowVectorXd::Zero(a.cols());
@@ -418,6 +426,7 @@ inline std::pair<Eigen::MatrixXf, Eigen::MatrixXf> centred(const Eigen::MatrixXf
 /// @param data     #N by D
 /// @param queries  #Q by D
 /// @return #Q by k
+template <class Deferred = void>
 inline Neighbors knn_brute_force(const Eigen::MatrixXf& data, const Eigen::MatrixXf& queries, int k) {
   if (queries.cols() != data.cols()) throw Error("", "nearest: queries of another dimension");
   k = std::max(0, k);
@@ -462,6 +471,7 @@ struct NearestSets {
 /// @param tgt  #T by D target descriptors
 /// @param K    size of the compatible sets N(q)
 /// @param stats  optional: work done (forward searches and mutual checks)
+template <class Deferred = void>
 inline NearestSets nearest_sets(const Eigen::MatrixXf& ref, const Eigen::MatrixXf& tgt, int K,
                                 const NearestOptions& options = {}, NearestStatistics* stats = nullptr) {
   if (ref.cols() != tgt.cols()) throw Error("", "nearest: the sets have different dimensions");
@@ -522,6 +532,7 @@ inline NearestSets nearest_sets(const Eigen::MatrixXf& ref, const Eigen::MatrixX
 /// all squared distances from ONE matrix product, ‖q‖² + ‖p‖² − 2 qᵀp (after
 /// subtracting the common mean), N(q) per reference and the nearest reference
 /// per target; the distances of N(q) are then recomputed directly.
+template <class Deferred = void>
 inline NearestSets nearest_sets_brute_force(const Eigen::MatrixXf& ref, const Eigen::MatrixXf& tgt, int K) {
   if (ref.cols() != tgt.cols()) throw Error("", "nearest: the sets have different dimensions");
   NearestSets s;

@@ -28,6 +28,9 @@
 /// from its own std::mt19937_64 seeded from (seed, b) and accumulating its own
 /// ω; the blocks are summed in order. The output depends on the inputs and
 /// the seed only, not on the thread count.
+/// Its functions are templates (`template <class Deferred = void>`) only so that
+/// a translation unit compiles their bodies when it calls them
+/// (bench/results/compile_time.md).
 #include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
@@ -135,6 +138,7 @@ namespace detail {
 namespace match {
 
 /// splitmix64: decorrelated seeds for the blocks.
+template <class Deferred = void>
 inline std::uint64_t mix_seed(std::uint64_t seed, std::uint64_t block) {
   std::uint64_t z = seed + 0x9E3779B97F4A7C15ULL * (block + 1);
   z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
@@ -144,6 +148,7 @@ inline std::uint64_t mix_seed(std::uint64_t seed, std::uint64_t block) {
 
 /// Uniform integer in [0, n) from one draw (the same on every platform, unlike
 /// std::uniform_int_distribution; the modulo bias is below 2⁻⁴⁰ for n < 2²⁴).
+template <class Deferred = void>
 inline std::uint64_t draw_below(std::mt19937_64& rng, std::uint64_t n) { return rng() % n; }
 
 }  // namespace match
@@ -158,6 +163,7 @@ inline std::uint64_t draw_below(std::mt19937_64& rng, std::uint64_t n) { return 
 /// @param D           the character's size (bounding-box diagonal), pixels
 /// @param dims        dim F, for σ_F²
 /// @return ω, #ref by K; `rounds_cast` receives the rounds that found a quadruplet
+template <class Deferred = void>
 inline Eigen::MatrixXd vote(const std::vector<Vec2d>& ref_pos, const std::vector<Vec2d>& tgt_pos,
                             const Eigen::MatrixXi& compatible, const Eigen::MatrixXf& feature_distance,
                             const std::vector<std::pair<int, int>>& mutual, double D, int dims,
@@ -319,6 +325,7 @@ namespace detail {
 namespace match {
 
 /// corr(q) and confidence from ω (ties: the nearer in descriptor space).
+template <class Deferred = void>
 inline void finish_result(MatchResult& m) {
   const Eigen::Index R = m.compatible.rows(), K = m.compatible.cols();
   m.corr.assign(static_cast<std::size_t>(R), -1);
@@ -348,6 +355,7 @@ inline void finish_result(MatchResult& m) {
 /// @param tgt_desc  #T by dim F
 /// @param D         the character's size in pixels (the reference's bounding-box diagonal)
 /// @param layers    optional restriction to layers (null: none)
+template <class Deferred = void>
 inline MatchResult match_keypoints(const std::vector<Keypoint>& ref, const Eigen::MatrixXf& ref_desc,
                                    const std::vector<Keypoint>& tgt, const Eigen::MatrixXf& tgt_desc, double D,
                                    const MatchOptions& o = {}, const LayerRestriction* layers = nullptr) {
@@ -486,6 +494,7 @@ struct ImageMatch {
 /// @param tgt_rgb, tgt_mask  the target frame
 /// @param ref_layers   optional: per reference pixel its layer (−1 none); with target_masks, restricts matching
 /// @param target_masks optional: per layer the target's soft mask
+template <class Deferred = void>
 inline ImageMatch match_images(const ImageF& ref_rgb, const Mask& ref_mask, const ImageF& tgt_rgb, const Mask& tgt_mask,
                                const ImageMatchOptions& o = {}, const LabelImage* ref_layers = nullptr,
                                const std::vector<Mask>* target_masks = nullptr) {

@@ -1,13 +1,15 @@
 #pragma once
-/// @file filter.hpp
-/// Gaussian blur of an image (all channels), border clamped.
+/// @file blur.hpp
+/// Gaussian blur of an image (all channels), border clamped: the levels of
+/// the colour term's coarse-to-fine pyramid (color.hpp, docs/method.md §3.2).
+/// The only OpenCV image processing the energies use.
 #include <algorithm>
 #include <cmath>
 #include <vector>
 
 #include <opencv2/imgproc.hpp>
 
-#include "image.hpp"
+#include "../core/image.hpp"
 
 namespace lpuppet {
 
